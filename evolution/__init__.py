@@ -1,0 +1,22 @@
+"""The evolution engine: fitting curves to ordered data by ds/dτ = F(s).
+
+The engine knows only the :class:`ShapeFamily` interface.  Its pieces:
+
+- :class:`GaussNewtonField` — the vector field F (an ``nn.Module`` that torchdiffeq can
+  integrate): foot points, normal-plane projectors, normal equations, ṡ.
+- :func:`evolve` — explicit Euler with the step control of eq. (23), or any torchdiffeq
+  solver by name, under one :class:`Stopping` rule.
+- :func:`fit` — the outer loop: evolve to a stable curve, refine, repeat.
+"""
+
+from ._evolve import EXPLICIT, EvolutionResult, FitResult, StepRecord, Stopping, evolve, fit, solver_names
+from ._field import FieldEvaluation, GaussNewtonField, Regularizer
+from ._data import as_points, extent
+from ._normal import solve_normal_equations
+from .family import LocalJacobian, SegmentStats, ShapeFamily
+
+__all__ = [
+    "EXPLICIT", "as_points", "extent", "EvolutionResult", "FitResult", "FieldEvaluation", "GaussNewtonField", "LocalJacobian",
+    "Regularizer", "SegmentStats", "ShapeFamily", "StepRecord", "Stopping", "evolve", "fit",
+    "solve_normal_equations", "solver_names",
+]

@@ -1,0 +1,343 @@
+"""Integration of the evolution ds/dτ = F(s), and the outer refinement loop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field as dc_field
+from typing import Callable, Optional
+
+import torch
+from torch import Tensor
+
+from ._field import FieldEvaluation, GaussNewtonField
+from .family import SegmentStats, ShapeFamily
+
+__all__ = ["EXPLICIT", "EvolutionResult", "FitResult", "StepRecord", "Stopping", "evolve", "fit", "solver_names"]
+
+#: Name of the engine's own explicit Euler integrator with the step control of eq. (23).
+EXPLICIT = "explicit"
+
+CRITERIA = ("max", "mean_per_segment")
+
+
+def solver_names() -> list[str]:
+    """Every integrator name :func:`evolve` accepts."""
+    from torchdiffeq._impl.odeint import SOLVERS
+    return [EXPLICIT, *sorted(SOLVERS)]
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One state of an evolution.
+
+    ``step`` counts accepted steps (0 is the initial curve), ``tau`` the evolution time,
+    ``dtau`` the step that led here, ``segments`` the segment count, ``event`` is
+    ``None``, ``"start"``, ``"refine"``, ``"backtrack"`` or ``"schedule"``.
+    """
+
+    step: int
+    tau: float
+    mean_error: float
+    max_error: float
+    segments: int
+    dtau: Optional[float] = None
+    event: Optional[str] = None
+
+    def as_dict(self) -> dict:
+        return dict(step=self.step, tau=self.tau, mean_error=self.mean_error,
+                    max_error=self.max_error, segments=self.segments, dtau=self.dtau,
+                    event=self.event)
+
+
+@dataclass(frozen=True)
+class Stopping:
+    """When an evolution stops.
+
+    Attributes:
+        tol: threshold of the criterion, in data units (``None``: no tolerance).
+        criterion: ``"max"`` (every data point within ``tol`` of the curve) or
+            ``"mean_per_segment"`` (the paper's rule: on every segment the mean error of the
+            points whose foot lies on it is at most ``tol``).
+        stall: the curve is *stable* once the mean error decreases by less than this
+            fraction in one step.
+        max_steps: budget of accepted steps (the paper's δ), refinements included.
+    """
+
+    tol: Optional[float] = None
+    criterion: str = "max"
+    stall: float = 1e-3
+    max_steps: int = 100
+
+    def __post_init__(self):
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
+        if self.tol is not None and not self.tol > 0:
+            raise ValueError(f"tol must be positive, got {self.tol}")
+        if self.max_steps < 0:
+            raise ValueError(f"max_steps must be non-negative, got {self.max_steps}")
+
+    def violations(self, family: ShapeFamily, t: Tensor, distances: Tensor) -> Tensor:
+        """``(S,)`` bool: the segments that break the criterion (all False without tol)."""
+        stats = SegmentStats.of(family, t, distances)
+        if self.tol is None:
+            return torch.zeros_like(stats.count, dtype=torch.bool)
+        per_segment = stats.error_max if self.criterion == "max" else stats.error_mean
+        return per_segment > self.tol
+
+    def met(self, family: ShapeFamily, t: Tensor, distances: Tensor) -> bool:
+        return self.tol is not None and not bool(self.violations(family, t, distances).any())
+
+
+@dataclass
+class EvolutionResult:
+    """The outcome of :func:`evolve` or :func:`fit`.
+
+    Attributes:
+        family, s: the final curve.
+        t: ``(M,)`` foot-point parameters of the data on the final curve.
+        distances: ``(M,)`` orthogonal distances of the data to the final curve.
+        history: one :class:`StepRecord` per state.
+        converged: the stopping criterion's tolerance was met.
+        reason: ``"tolerance"``, ``"stable"``, ``"max_steps"``, ``"invalid"`` or
+            ``"solver_failed"``.
+        nfe: number of field evaluations.
+    """
+
+    family: ShapeFamily
+    s: Tensor
+    t: Tensor
+    distances: Tensor
+    history: list = dc_field(default_factory=list)
+    converged: bool = False
+    reason: str = ""
+    nfe: int = 0
+
+    @property
+    def max_error(self) -> float:
+        return float(self.distances.max())
+
+    @property
+    def mean_error(self) -> float:
+        return float(self.distances.mean())
+
+
+def _record(step, tau, ev: FieldEvaluation, family, dtau=None, event=None) -> StepRecord:
+    return StepRecord(step, float(tau), float(ev.distances.mean()), float(ev.distances.max()),
+                      family.num_segments, None if dtau is None else float(dtau), event)
+
+
+def _stable(history: list[StepRecord], stall: float) -> bool:
+    if len(history) < 2 or history[-1].event == "refine":
+        return False
+    before, now = history[-2].mean_error, history[-1].mean_error
+    return abs(before - now) <= stall * before
+
+
+def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
+           max_move: Optional[float] = None, stopping: Stopping = Stopping(),
+           window: float = 1.0, options: Optional[dict] = None, rtol: float = 1e-7,
+           atol: float = 1e-9, schedule: Optional[Callable[[int], Optional[dict]]] = None,
+           history: Optional[list] = None, tau: float = 0.0,
+           line_search: bool = False) -> EvolutionResult:
+    """Evolve ``s: (P,)`` under ``field`` until the curve is stable, the tolerance is met,
+    or the step budget is spent.
+
+    Args:
+        method: ``"explicit"`` — explicit Euler, Δτ = min(1, D / max_i |v_i|) (eq. 23)
+            with ``D = max_move`` (``None``: Δτ = 1, a plain Gauss–Newton step); or the
+            name of any torchdiffeq solver (``"euler"``, ``"rk4"``, ``"dopri5"``, ...), in
+            which case one step is one window of length ``window`` in τ, solved by
+            ``torchdiffeq.odeint`` with ``options``, ``rtol`` and ``atol``.
+        max_move: D, the largest distance a foot point may travel in one explicit step;
+            a step whose actual motion exceeds 2D, or that leaves the family's valid
+            states, is halved (event ``"backtrack"``).
+        stopping: the stopping rule, shared by every method.
+        schedule: ``schedule(step)`` may return field settings (``damping``, weights,
+            ``regularizers``) to apply before that step (event ``"schedule"``).
+        history: records to continue (steps are numbered on from its end).
+        line_search: explicit method only: also halve a step that does not decrease the
+            sum of squared orthogonal distances; when ten halvings find no decrease the
+            curve counts as stable.  Off by default (the paper's method).
+        tau: evolution time of ``s``.
+
+    Returns:
+        :class:`EvolutionResult`; ``history`` holds the records of this call appended to
+        the given ones.
+    """
+    if method != EXPLICIT and method not in solver_names():
+        raise ValueError(f"unknown method {method!r}; choose one of {solver_names()}")
+    if max_move is not None and not max_move > 0:
+        raise ValueError(f"max_move must be positive, got {max_move}")
+    family = field.family
+    history = [] if history is None else history
+    nfe = 1
+    ev = field.evaluate(s)
+    step = history[-1].step if history else 0
+    if not history:
+        history.append(_record(0, tau, ev, family, event="start"))
+    reason = "max_steps"
+    while True:
+        if stopping.met(family, ev.t, ev.distances):
+            reason = "tolerance"
+            break
+        if _stable(history, stopping.stall):
+            reason = "stable"
+            break
+        if step >= stopping.max_steps:
+            break
+        event = None
+        if schedule is not None:
+            changes = schedule(step + 1)
+            if changes:
+                field = field.replace(**changes)
+                ev = field.evaluate(s)
+                nfe += 1
+                event = "schedule"
+        if method == EXPLICIT:
+            trial = _explicit_step(field, s, ev, max_move, line_search)
+            nfe += trial.nfe
+            if trial.state is None:
+                reason = "stable" if trial.no_descent else "invalid"
+                break
+            family, s, ev = trial.state
+            dtau = trial.dtau
+            event = event or ("backtrack" if trial.backtracked else None)
+        else:
+            s_new, used = _odeint_window(field, s, tau, window, method, options, rtol, atol)
+            nfe += used
+            dtau = window
+            if s_new is None or not family.is_valid(s_new):
+                reason = "solver_failed"
+                break
+            family, s = family.rechart(s_new)
+            ev = field.replace(family=family).evaluate(s)
+            nfe += 1
+        field = field.replace(family=family)
+        step += 1
+        tau += dtau
+        history.append(_record(step, tau, ev, family, dtau, event))
+    return EvolutionResult(family, s, ev.t, ev.distances, history,
+                           reason == "tolerance", reason, nfe)
+
+
+@dataclass
+class _Trial:
+    state: Optional[tuple]  # (family, s, evaluation) of the accepted step, or None
+    dtau: float
+    backtracked: bool
+    no_descent: bool
+    nfe: int
+
+
+def _explicit_step(field: GaussNewtonField, s: Tensor, ev: FieldEvaluation,
+                   max_move: Optional[float], line_search: bool) -> _Trial:
+    """One Euler step with Δτ from eq. (23), halved while the step leaves the family's
+    valid states, moves a foot point more than 2D, or (with ``line_search``) does not
+    decrease the sum of squared distances."""
+    family = field.family
+    speed = float(ev.velocities.norm(dim=1).max()) if ev.velocities.numel() else 0.0
+    dtau = 1.0 if max_move is None or speed <= max_move else max_move / speed
+    limit = None if max_move is None else 2.0 * max_move
+    before = family.points(s, ev.t)
+    objective = float((ev.distances ** 2).sum())
+    nfe, descent_failures = 0, 0
+    for halving in range(40):
+        s_new = s + dtau * ev.sdot
+        if family.is_valid(s_new):
+            after = family.points(s_new, ev.t)
+            motion = (after - before).norm(dim=1).max() if after.numel() else after.new_zeros(())
+            if torch.isfinite(after).all() and (limit is None or float(motion) <= limit):
+                new_family, s_new = family.rechart(s_new)
+                new_ev = field.replace(family=new_family).evaluate(s_new)
+                nfe += 1
+                if not line_search or float((new_ev.distances ** 2).sum()) <= objective:
+                    return _Trial((new_family, s_new, new_ev), dtau, halving > 0, False, nfe)
+                descent_failures += 1
+                if descent_failures >= 10:
+                    return _Trial(None, 0.0, True, True, nfe)
+        dtau *= 0.5
+    return _Trial(None, 0.0, True, False, nfe)
+
+
+def _odeint_window(field, s, tau, window, method, options, rtol, atol):
+    from torchdiffeq import odeint
+
+    calls = [0]
+
+    def func(time, y):
+        calls[0] += 1
+        return field(time, y)
+
+    times = torch.tensor([tau, tau + window], dtype=s.dtype, device=s.device)
+    opts = dict(options or {})
+    if method in ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun"):
+        opts.setdefault("max_num_steps", 1000)
+    try:
+        out = odeint(func, s, times, method=method, options=opts, rtol=rtol, atol=atol)
+    except AssertionError:  # torchdiffeq signals an exhausted step budget this way
+        return None, calls[0]
+    result = out[-1]
+    return (result if torch.isfinite(result).all() else None), calls[0]
+
+
+def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool = True,
+        **evolve_options) -> EvolutionResult:
+    """Evolve to a stable curve, refine where the criterion fails, and repeat until the
+    tolerance is met, the step budget is spent, or nothing can be refined.
+
+    ``evolve_options`` go to :func:`evolve`.  Refinement asks the family which segments
+    to refine (:meth:`ShapeFamily.select_refinement`) and refines them exactly; each
+    refinement adds a history record with event ``"refine"``.
+    """
+    history: list[StepRecord] = []
+    tau = 0.0
+    nfe = 0
+    while True:
+        result = evolve(field, s, stopping=stopping, history=history, tau=tau, **evolve_options)
+        nfe += result.nfe
+        tau = history[-1].tau
+        if not refine or result.reason not in ("stable",):
+            break
+        family = result.family
+        stats = SegmentStats.of(family, result.t, result.distances)
+        chosen = family.select_refinement(stats, stopping.violations(family, result.t, result.distances))
+        if not chosen:
+            break
+        family, s = family.refine(result.s, chosen)
+        field = field.replace(family=family)
+        ev = field.evaluate(s)
+        nfe += 1
+        history.append(_record(history[-1].step, tau, ev, family, event="refine"))
+    result.history = history
+    result.nfe = nfe
+    return result
+
+
+@dataclass
+class FitResult:
+    """What a family's ``fit`` returns (DESIGN.md's public API).
+
+    Attributes:
+        curve: the fitted curve, an ``nn.Module`` whose shape parameters are an
+            ``nn.Parameter``.
+        max_error, mean_error: orthogonal distances of the data to ``curve``.
+        converged: the requested tolerance was met.
+        history: one :class:`StepRecord` per state.
+        reason: why the fit stopped (see :class:`EvolutionResult`).
+        nfe: field evaluations; seconds: wall time of the fit.
+        t, distances: ``(M,)`` foot parameters and distances of the data.
+    """
+
+    curve: object
+    max_error: float
+    mean_error: float
+    converged: bool
+    history: list
+    reason: str
+    nfe: int
+    seconds: float
+    t: Tensor
+    distances: Tensor
+
+    @property
+    def steps(self) -> int:
+        return self.history[-1].step if self.history else 0

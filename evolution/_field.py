@@ -1,0 +1,115 @@
+"""The Gauss–Newton vector field ṡ = F(s) of the evolution."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from ._normal import solve_normal_equations
+from .family import LocalJacobian, ShapeFamily
+
+__all__ = ["FieldEvaluation", "GaussNewtonField", "Regularizer"]
+
+#: A regulariser returns dense least-squares rows ``(C (R, P), c (R,), weight)`` for the
+#: velocity ṡ at the state ``s``; it adds ``weight · |C ṡ − c|²`` to the objective.
+Regularizer = Callable[[ShapeFamily, Tensor], tuple[Tensor, Tensor, float]]
+
+
+@dataclass(frozen=True)
+class FieldEvaluation:
+    """Everything one evaluation of the field computes at a state ``s``.
+
+    Attributes:
+        sdot: ``(P,)`` the velocity ṡ.
+        t: ``(M,)`` foot-point parameters.
+        residuals: ``(M, d)`` ``p_i − x(t_i, s)``.
+        distances: ``(M,)`` orthogonal distances ``|p_i − x(t_i, s)|``.
+        velocities: ``(M, d)`` foot-point velocities ``J_i ṡ`` (eq. 13).
+    """
+
+    sdot: Tensor
+    t: Tensor
+    residuals: Tensor
+    distances: Tensor
+    velocities: Tensor
+
+
+class GaussNewtonField(nn.Module):
+    """ṡ from the least-squares conditions on the foot-point velocities.
+
+    For each data point ``p_i`` with foot point ``x_i = x(t_i, s)`` the normal part of
+    the velocity ``v_i = J_i ṡ`` should equal the residual ``R_i = p_i − x_i`` (eq. 14);
+    at an open curve's end the whole velocity should (eq. 15).  ṡ minimises
+
+        ω⊥ Σ_interior |P_i (J_i ṡ − R_i)|² + ω_v Σ_ends |J_i ṡ − R_i|²
+            + Σ_k w_k |C_k ṡ − c_k|² + λ μ |S⁻¹ ṡ|²,
+
+    with ``P_i = I − T_i T_iᵀ`` the projector onto the normal plane.  With λ = 0 and
+    no regulariser the Euler step Δτ = 1 is a Gauss–Newton step for orthogonal
+    distance regression.
+
+    Args:
+        family: the curve family (topology).
+        data: ``(M, d)`` data points.
+        damping: λ, dimensionless Tikhonov weight (relative to the mean diagonal of the
+            normal matrix in the family's parameter scales).
+        normal_weight: ω⊥.
+        end_weight: ω_v.
+        regularizers: callables returning dense rows, see :data:`Regularizer`.
+        solver: ``"auto"``, ``"dense"`` or ``"banded"``.
+    """
+
+    def __init__(self, family: ShapeFamily, data: Tensor, *, damping: float = 1e-10,
+                 normal_weight: float = 1.0, end_weight: float = 1.0,
+                 regularizers: Sequence[Regularizer] = (), solver: str = "auto"):
+        super().__init__()
+        if data.ndim != 2 or data.shape[1] != family.dim:
+            raise ValueError(f"data must have shape (M, {family.dim}), got {tuple(data.shape)}")
+        self.family = family
+        self.data = data
+        self.damping = float(damping)
+        self.normal_weight = float(normal_weight)
+        self.end_weight = float(end_weight)
+        self.regularizers = tuple(regularizers)
+        self.solver = solver
+
+    def replace(self, **changes) -> "GaussNewtonField":
+        """A copy with some settings changed (``family``, ``damping``, weights, ...)."""
+        settings = dict(family=self.family, data=self.data, damping=self.damping,
+                        normal_weight=self.normal_weight, end_weight=self.end_weight,
+                        regularizers=self.regularizers, solver=self.solver)
+        unknown = set(changes) - set(settings)
+        if unknown:
+            raise ValueError(f"unknown field settings: {sorted(unknown)}")
+        settings.update(changes)
+        return GaussNewtonField(settings.pop("family"), settings.pop("data"), **settings)
+
+    def forward(self, tau: Tensor, s: Tensor) -> Tensor:
+        """ṡ at ``s: (P,)``; ``tau`` is unused (the field is autonomous)."""
+        return self.evaluate(s).sdot
+
+    @torch.no_grad()
+    def evaluate(self, s: Tensor) -> FieldEvaluation:
+        """Foot points, residuals and ṡ at ``s: (P,)``."""
+        family, data = self.family, self.data
+        t = family.foot_points(s, data)
+        residuals = data - family.points(s, t)
+        tangent = family.tangents(s, t)
+        unit = tangent / tangent.norm(dim=1, keepdim=True).clamp(min=torch.finfo(s.dtype).tiny)
+        end = family.end_mask(t)
+        # Interior foot points see only the normal plane; ends see the whole space.
+        unit = torch.where(end[:, None], torch.zeros_like(unit), unit)
+        weight = torch.where(end, self.end_weight, self.normal_weight).sqrt()
+
+        jac = family.jacobian(s, t)
+        normal_jac = jac.values - unit[:, :, None] * torch.einsum("md,mdb->mb", unit, jac.values)[:, None, :]
+        normal_res = residuals - unit * (unit * residuals).sum(1, keepdim=True)
+        rows = LocalJacobian(weight[:, None, None] * normal_jac, jac.index, jac.num_params)
+        extra = [reg(family, s) for reg in self.regularizers]
+        sdot = solve_normal_equations(rows, weight[:, None] * normal_res, damping=self.damping,
+                                      scale=family.parameter_scale(s), extra=extra,
+                                      band_order=family.band_order(), method=self.solver)
+        return FieldEvaluation(sdot, t, residuals, residuals.norm(dim=1), jac.apply(sdot))

@@ -1,0 +1,131 @@
+"""Assembly and solution of the Gauss–Newton normal equations.
+
+The least-squares problem for the velocity ṡ is
+
+    min_ṡ  Σ_i |A_i ṡ − r_i|²  +  Σ_k w_k |C_k ṡ − c_k|²  +  λ μ |S⁻¹ ṡ|²
+
+with local rows ``A_i = √ω_i P_i J_i`` (a :class:`LocalJacobian`), right-hand sides
+``r_i = √ω_i P_i R_i``, optional dense rows ``C_k`` (regularisers), and Tikhonov damping
+on the scaled parameters ``z = S⁻¹ ṡ``, where μ is the mean diagonal of the scaled normal
+matrix, so that λ is dimensionless.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .family import LocalJacobian
+
+__all__ = ["solve_normal_equations"]
+
+_CHUNK = 1 << 15  # rows per assembly chunk: bounds the (m, B, B) temporaries
+
+#: Damping never goes below this: directions the data do not see at all (the free end
+#: of an open curve that no foot point reaches, say) then get no velocity, which is the
+#: minimum-norm Gauss–Newton step, instead of one amplified from rounding errors.
+MIN_DAMPING = 1e-10
+
+
+def _local_products(rows: LocalJacobian, rhs: Tensor):
+    """Yield ``(index (m, B), A_iᵀA_i (m, B, B), A_iᵀr_i (m, B))`` chunk by chunk."""
+    m = rows.values.shape[0]
+    for lo in range(0, m, _CHUNK):
+        v = rows.values[lo:lo + _CHUNK]
+        yield (rows.index[lo:lo + _CHUNK],
+               torch.einsum("mdb,mdc->mbc", v, v),
+               torch.einsum("mdb,md->mb", v, rhs[lo:lo + _CHUNK]))
+
+
+def _assemble_dense(rows: LocalJacobian, rhs: Tensor) -> tuple[Tensor, Tensor]:
+    p = rows.num_params
+    m, d, b = rows.values.shape
+    if b == p and bool((rows.index == torch.arange(p, device=rows.index.device)).all()):
+        # Every row depends on every parameter: two matrix products.
+        flat = rows.values.transpose(1, 2).reshape(m, p, d).transpose(1, 2).reshape(m * d, p)
+        return flat.T @ flat, flat.T @ rhs.reshape(m * d)
+    h = rows.values.new_zeros(p, p)
+    g = rows.values.new_zeros(p)
+    for idx, hl, gl in _local_products(rows, rhs):
+        b = idx.shape[1]
+        h.index_put_((idx[:, :, None].expand(-1, b, b), idx[:, None, :].expand(-1, b, b)),
+                     hl, accumulate=True)
+        g.index_add_(0, idx.reshape(-1), gl.reshape(-1))
+    return h, g
+
+
+def _assemble_banded(rows: LocalJacobian, rhs: Tensor, position: Tensor):
+    """Upper band storage ``ab[w + i − j, j] = H[i, j]`` (i ≤ j) in the banded order."""
+    p = rows.num_params
+    pos = position[rows.index]
+    width = int((pos.max(1).values - pos.min(1).values).max()) if pos.numel() else 0
+    ab = rows.values.new_zeros((width + 1) * p)
+    g = rows.values.new_zeros(p)
+    for lo, (idx, hl, gl) in zip(range(0, pos.shape[0], _CHUNK), _local_products(rows, rhs)):
+        pi = pos[lo:lo + _CHUNK]
+        i, j = pi[:, :, None], pi[:, None, :]
+        upper = (i <= j).expand_as(hl)
+        flat = ((width + i - j) * p + j).expand_as(hl)
+        ab.index_put_((flat[upper],), hl[upper], accumulate=True)
+        g.index_add_(0, pi.reshape(-1), gl.reshape(-1))
+    return ab.view(width + 1, p), g, width
+
+
+def _solve_dense(h: Tensor, g: Tensor) -> Tensor:
+    chol, info = torch.linalg.cholesky_ex(h)
+    if int(info) == 0:
+        return torch.cholesky_solve(g[:, None], chol)[:, 0]
+    return torch.linalg.lstsq(h, g[:, None]).solution[:, 0]
+
+
+def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
+                           scale: Tensor, extra: Sequence[tuple[Tensor, Tensor, float]] = (),
+                           band_order: Tensor | None = None, method: str = "auto") -> Tensor:
+    """Solve the damped least-squares problem above for ṡ.
+
+    Args:
+        rows: local rows ``A_i`` with ``M`` rows of size ``d``.
+        rhs: ``(M, d)`` right-hand sides ``r_i``.
+        damping: λ ≥ 0, relative to the mean diagonal of the scaled normal matrix
+            (at least :data:`MIN_DAMPING`).
+        scale: ``(P,)`` parameter scales ``S``.
+        extra: dense regulariser rows ``(C (R, P), c (R,), weight)``.
+        band_order: a permutation ``(P,)`` in which the normal matrix is banded, or None.
+        method: ``"dense"``, ``"banded"`` or ``"auto"`` (banded when an order is known,
+            the problem is large and no dense rows are present).
+
+    Returns:
+        ṡ: ``(P,)``.
+    """
+    p = rows.num_params
+    damping = max(float(damping), MIN_DAMPING)
+    scaled = LocalJacobian(rows.values * scale[rows.index][:, None, :], rows.index, p)
+    if method == "auto":
+        method = "banded" if (band_order is not None and p > 256 and not extra) else "dense"
+    if method == "banded":
+        if band_order is None or extra:
+            raise ValueError("banded solve needs a band order and no dense regulariser rows")
+        position = torch.empty_like(band_order)
+        position[band_order] = torch.arange(p, device=band_order.device)
+        ab, g, width = _assemble_banded(scaled, rhs, position)
+        mu = ab[width].mean().clamp(min=torch.finfo(ab.dtype).tiny)
+        ab[width] += damping * mu
+        try:
+            import scipy.linalg
+            z = scipy.linalg.solveh_banded(ab.detach().cpu().numpy(), g.detach().cpu().numpy(),
+                                           lower=False, check_finite=False)
+            z = torch.from_numpy(np.ascontiguousarray(z)).to(g)
+            return scale * z[position]
+        except np.linalg.LinAlgError:
+            pass  # not positive definite in floating point: the dense path copes
+    h, g = _assemble_dense(scaled, rhs)
+    for c, rhs_c, weight in extra:
+        cs = c * scale
+        h = h + weight * cs.T @ cs
+        g = g + weight * cs.T @ rhs_c
+    mu = h.diagonal().mean().clamp(min=torch.finfo(h.dtype).tiny)
+    h.diagonal().add_(damping * mu)
+    return scale * _solve_dense(h, g)

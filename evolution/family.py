@@ -1,0 +1,160 @@
+"""The shape-parameter family interface that the engine evolves.
+
+A *family* is an immutable description of a curve's topology (number of segments,
+open or closed, dimension, knots, chart anchors).  The *state* of an evolution is one
+flat tensor ``s`` of shape ``(P,)``.  A curve is the pair ``(family, s)``.
+
+Curve parameters ``t`` run over ``family.domain == (0, S)``; segment ``j`` covers
+``[j, j + 1]``.  Shapes below: ``N`` curve parameters, ``M`` data points, ``d`` the
+dimension (2 or 3), ``P`` the number of shape parameters, ``B`` the number of shape
+parameters that one curve point depends on.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+__all__ = ["LocalJacobian", "ShapeFamily"]
+
+
+@dataclass(frozen=True)
+class LocalJacobian:
+    """∂x/∂s at fixed curve parameters, stored by locality.
+
+    Row ``i`` of the dense Jacobian is zero except in the columns ``index[i]``:
+    ``dense[i, :, index[i, b]] += values[i, :, b]``.  Padding entries carry zero values.
+
+    Attributes:
+        values: ``(M, d, B)`` partial derivatives.
+        index: ``(M, B)`` long, the parameter each column of ``values`` belongs to.
+        num_params: ``P``.
+    """
+
+    values: Tensor
+    index: Tensor
+    num_params: int
+
+    def dense(self) -> Tensor:
+        """The dense Jacobian, ``(M, d, P)``."""
+        m, d, b = self.values.shape
+        out = self.values.new_zeros(m, d, self.num_params)
+        idx = self.index[:, None, :].expand(m, d, b)
+        return out.scatter_add_(2, idx, self.values)
+
+    def apply(self, v: Tensor) -> Tensor:
+        """``J v`` for a parameter vector ``v: (P,)``; returns ``(M, d)``."""
+        return (self.values * v[self.index][:, None, :]).sum(-1)
+
+
+class ShapeFamily(abc.ABC):
+    """A family of curves described by independent shape parameters.
+
+    Subclasses set ``dim``, ``num_params``, ``num_segments`` and ``closed`` and implement
+    the abstract methods.  The optional hooks have neutral defaults.
+    """
+
+    dim: int
+    num_params: int
+    num_segments: int
+    closed: bool
+
+    # ----------------------------------------------------------------- required
+    @abc.abstractmethod
+    def points(self, s: Tensor, t: Tensor) -> Tensor:
+        """Curve points ``x(t, s)``: ``s (P,)``, ``t (N,)`` -> ``(N, d)``."""
+
+    @abc.abstractmethod
+    def tangents(self, s: Tensor, t: Tensor) -> Tensor:
+        """``∂x/∂t`` (not normalised): ``(N,)`` -> ``(N, d)``."""
+
+    @abc.abstractmethod
+    def jacobian(self, s: Tensor, t: Tensor) -> LocalJacobian:
+        """``∂x/∂s`` at fixed ``t: (N,)`` as a :class:`LocalJacobian` with ``N`` rows."""
+
+    @abc.abstractmethod
+    def foot_points(self, s: Tensor, data: Tensor) -> Tensor:
+        """Parameters ``(M,)`` of the global closest points to ``data: (M, d)``.
+
+        Curve ends are candidates; for an open curve a foot point at an end has
+        ``t`` exactly equal to ``domain[0]`` or ``domain[1]``.
+        """
+
+    @abc.abstractmethod
+    def refine(self, s: Tensor, segments: Sequence[int]) -> tuple["ShapeFamily", Tensor]:
+        """The same curve with more segments (exactly): returns ``(family, s)``."""
+
+    # ------------------------------------------------------------------- hooks
+    @property
+    def domain(self) -> tuple[float, float]:
+        """``(t0, t1)``: segment ``j`` covers ``[j, j + 1]``."""
+        return 0.0, float(self.num_segments)
+
+    def segment_index(self, t: Tensor) -> Tensor:
+        """The segment each parameter lies on: ``(N,)`` -> ``(N,)`` long."""
+        return t.floor().long().clamp(0, self.num_segments - 1)
+
+    def end_mask(self, t: Tensor) -> Tensor:
+        """Which parameters ``(N,)`` are curve ends (eq. 15 treats them fully)."""
+        if self.closed:
+            return torch.zeros_like(t, dtype=torch.bool)
+        t0, t1 = self.domain
+        return (t <= t0) | (t >= t1)
+
+    def parameter_scale(self, s: Tensor) -> Tensor:
+        """A natural size for each parameter ``(P,)``, so that Tikhonov damping does not
+        depend on the units of the data."""
+        return torch.ones_like(s)
+
+    def band_order(self) -> Tensor | None:
+        """A permutation ``(P,)`` of the parameters in which the normal matrix is banded,
+        or ``None`` when it is dense (every point depends on most parameters)."""
+        return None
+
+    def rechart(self, s: Tensor) -> tuple["ShapeFamily", Tensor]:
+        """Re-anchor local charts (e.g. rotations) at the current state.  The curve must
+        not change; the default does nothing."""
+        return self, s
+
+    def is_valid(self, s: Tensor) -> bool:
+        """Whether ``s`` describes a regular curve of this family."""
+        return bool(torch.isfinite(s).all())
+
+    def select_refinement(self, stats: "SegmentStats", violating: Tensor) -> list[int]:
+        """Which segments to refine, given per-segment error statistics and a mask of the
+        segments that break the stopping criterion.  Default: the violating segments,
+        largest error sum first."""
+        order = torch.argsort(stats.error_sum, descending=True)
+        return [int(j) for j in order if bool(violating[j])]
+
+
+@dataclass(frozen=True)
+class SegmentStats:
+    """Orthogonal errors grouped by the segment of each foot point.
+
+    Attributes (all ``(S,)``): ``error_sum`` (ε_j of the paper), ``error_max``,
+    ``count`` (h_j), ``error_mean`` (ε_j / h_j, zero on empty segments).
+    """
+
+    error_sum: Tensor
+    error_max: Tensor
+    count: Tensor
+
+    @property
+    def error_mean(self) -> Tensor:
+        return self.error_sum / self.count.clamp(min=1)
+
+    @staticmethod
+    def of(family: ShapeFamily, t: Tensor, distances: Tensor) -> "SegmentStats":
+        """Group ``distances (M,)`` by the segments of ``t (M,)``."""
+        seg = family.segment_index(t)
+        n = family.num_segments
+        total = distances.new_zeros(n).index_add_(0, seg, distances)
+        peak = distances.new_zeros(n).scatter_reduce_(0, seg, distances, "amax")
+        count = torch.zeros(n, dtype=torch.long, device=t.device).index_add_(
+            0, seg, torch.ones_like(seg))
+        return SegmentStats(total, peak, count)
