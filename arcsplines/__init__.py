@@ -1,0 +1,15 @@
+"""Circular arc splines (G1 chains of primary arcs joined by biarcs), in the plane and in
+space, fitted by the evolution of Song, Aigner, Chen and Jüttler.
+
+Public API: :func:`fit`, :class:`ArcSpline`; the family for the engine,
+:class:`ArcSplineFamily`, and its building blocks.
+"""
+
+from ._family import ArcSplineFamily, SegmentControls, arcs_to_spline
+from ._fit import bounding_box_diameter, fit
+from ._init import default_primaries, initial_spline
+from ._module import ArcSpline, rotation_to_zxz, zxz_rotation
+
+__all__ = ["ArcSpline", "ArcSplineFamily", "SegmentControls", "arcs_to_spline",
+           "bounding_box_diameter", "default_primaries", "fit", "initial_spline",
+           "rotation_to_zxz", "zxz_rotation"]

@@ -1,0 +1,350 @@
+"""The circular arc spline as a shape-parameter family.
+
+Layout of the state ``s`` (q = 8 parameters per primary arc in space, 5 in the plane):
+
+    open:   [p_0, ℓ_0, p_1, ℓ_1, ..., ℓ_{n−2}, p_{n−1}]    P = (q + 1) n − 1
+    closed: [p_0, ℓ_0, p_1, ℓ_1, ..., p_{n−1}, ℓ_{n−1}]    P = (q + 1) n
+
+with ``p_i = (m (d), h, k, w (3 or 1))`` the primary arc's shape parameters (eq. 3, the
+rotation as a chart ``w`` around an anchor frame held by the family) and ℓ_i the shape
+parameter of the biarc after primary i.  Segment ``3i`` is primary arc i, segments
+``3i + 1`` and ``3i + 2`` are the arcs of biarc i.  A point on a biarc depends on the
+``2q + 1`` contiguous parameters ``(p_i, ℓ_i, p_{i+1})``, so the normal matrix is banded
+(cyclically for closed curves, which :meth:`band_order` folds into a band).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import Tensor
+import torch.autograd.forward_ad as fwAD
+
+from evolution import LocalJacobian, ShapeFamily
+
+from . import _geometry as geo
+
+__all__ = ["ArcSplineFamily", "SegmentControls"]
+
+
+@dataclass(frozen=True)
+class SegmentControls:
+    """Rational quadratic form of every segment: ``a, c, b (S, d)``, ``w (S,)``."""
+
+    a: Tensor
+    c: Tensor
+    b: Tensor
+    w: Tensor
+
+
+def _rotation_size(dim: int) -> int:
+    return 3 if dim == 3 else 1
+
+
+class ArcSplineFamily(ShapeFamily):
+    """G1 arc splines with ``primaries`` primary arcs joined by biarcs.
+
+    Args:
+        frames: ``(n, d, d)`` rotation anchors of the primary arcs' charts.
+        closed: closed curves identify the last primary arc's successor with the first
+            (Remark 2): ``3n`` segments; open curves have ``3n − 2``.
+    """
+
+    def __init__(self, frames: Tensor, closed: bool = False):
+        n, d, d2 = frames.shape
+        if d not in (2, 3) or d2 != d:
+            raise ValueError(f"frames must have shape (n, d, d) with d = 2 or 3, got {tuple(frames.shape)}")
+        if n < 1:
+            raise ValueError("an arc spline needs at least one primary arc")
+        self.frames = frames
+        self.dim = d
+        self.closed = bool(closed)
+        self.primaries = n
+        self.q = d + 2 + _rotation_size(d)
+        self.num_biarcs = n if closed else n - 1
+        self.num_segments = 3 * n if closed else 3 * n - 2
+        self.num_params = (self.q + 1) * n - (0 if closed else 1)
+
+    def __repr__(self):
+        kind = "closed" if self.closed else "open"
+        return (f"ArcSplineFamily({kind}, dim={self.dim}, primaries={self.primaries}, "
+                f"segments={self.num_segments})")
+
+    def with_frames(self, frames: Tensor) -> "ArcSplineFamily":
+        return ArcSplineFamily(frames, self.closed)
+
+    # ------------------------------------------------------------ parameters
+    def primary_offsets(self) -> Tensor:
+        return torch.arange(self.primaries, device=self.frames.device) * (self.q + 1)
+
+    def split(self, s: Tensor):
+        """``m (n, d), h (n,), k (n,), w (n, r), ell (n_biarcs,)`` views of ``s``."""
+        n, q, d = self.primaries, self.q, self.dim
+        padded = torch.cat([s, s.new_zeros(1)]) if not self.closed else s
+        blocks = padded.view(n, q + 1)
+        return (blocks[:, :d], blocks[:, d], blocks[:, d + 1], blocks[:, d + 2:q],
+                blocks[: self.num_biarcs, q])
+
+    def join(self, m: Tensor, h: Tensor, k: Tensor, w: Tensor, ell: Tensor) -> Tensor:
+        """Inverse of :meth:`split`."""
+        n = self.primaries
+        ell_full = torch.cat([ell, ell.new_zeros(n - ell.shape[0])])
+        flat = torch.cat([m, h[:, None], k[:, None], w, ell_full[:, None]], 1).reshape(-1)
+        return flat[: self.num_params]
+
+    def _local_primary(self, theta: Tensor, frame: Tensor):
+        d = self.dim
+        return geo.primary_controls(theta[..., :d], theta[..., d], theta[..., d + 1],
+                                    theta[..., d + 2:self.q], frame)
+
+    def _local_biarc(self, theta: Tensor, frame: Tensor, frame_next: Tensor):
+        q = self.q
+        _, c, b, _ = self._local_primary(theta[..., :q], frame)
+        a2, c2, _, _ = self._local_primary(theta[..., q + 1:], frame_next)
+        big_a, joint, big_c, _, w1, w2 = geo.biarc_controls(b, c, a2, c2, theta[..., q])
+        return (b, big_a, joint, w1), (joint, big_c, a2, w2)
+
+    def _biarc_index(self) -> Tensor:
+        """``(n_biarcs, 2q + 1)`` parameter indices of each biarc's local parameters."""
+        q = self.q
+        start = self.primary_offsets()[: self.num_biarcs, None]
+        local = start + torch.arange(q + 1, device=start.device)
+        nxt = torch.roll(self.primary_offsets(), -1)[: self.num_biarcs, None]
+        return torch.cat([local, nxt + torch.arange(q, device=start.device)], 1)
+
+    def _local_params(self, s: Tensor):
+        """Primary blocks ``(n, q)`` and biarc blocks ``(n_biarcs, 2q + 1)``."""
+        prim = s[self.primary_offsets()[:, None] + torch.arange(self.q, device=s.device)]
+        return prim, s[self._biarc_index()]
+
+    # ------------------------------------------------------------ geometry
+    def controls(self, s: Tensor) -> SegmentControls:
+        """The rational quadratic form of all segments (differentiable in ``s``)."""
+        m, h, k, w, ell = self.split(s)
+        a, c, b, wt = geo.primary_controls(m, h, k, w, self.frames)
+        nb = self.num_biarcs
+        nxt = torch.arange(1, nb + 1, device=s.device) % self.primaries
+        big_a, joint, big_c, _, w1, w2 = geo.biarc_controls(b[:nb], c[:nb], a[nxt], c[nxt], ell)
+        return SegmentControls(*self._interleave((a, c, b, wt), (b[:nb], big_a, joint, w1),
+                                                 (joint, big_c, a[nxt], w2)))
+
+    def _interleave(self, prim, first, second) -> tuple[Tensor, ...]:
+        """Per-segment tensors from per-primary and per-biarc-arc tensors (segment order)."""
+        nb, n = self.num_biarcs, self.primaries
+        parts = []
+        for j in range(len(prim)):
+            p = prim[j]
+            stacked = torch.stack([p[:nb], first[j], second[j]], 1)
+            flat = stacked.reshape(3 * nb, *p.shape[1:])
+            if not self.closed:
+                flat = torch.cat([flat, p[n - 1:]], 0)
+            parts.append(flat)
+        return tuple(parts)
+
+    def locate(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """Segment index and local parameter of curve parameters ``t: (N,)``."""
+        if self.closed:
+            t = torch.remainder(t, float(self.num_segments))
+        seg = self.segment_index(t)
+        return seg, (t - seg).clamp(0.0, 1.0)
+
+    def points(self, s: Tensor, t: Tensor) -> Tensor:
+        ctl = self.controls(s)
+        seg, u = self.locate(t)
+        return geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u)
+
+    def tangents(self, s: Tensor, t: Tensor) -> Tensor:
+        ctl = self.controls(s)
+        seg, u = self.locate(t)
+        return geo.derivative(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u)
+
+    def jacobian(self, s: Tensor, t: Tensor) -> LocalJacobian:
+        """Forward-mode derivatives of each segment's controls with respect to its
+        ``≤ 2q + 1`` local parameters, chained with the rational quadratic's analytic
+        derivatives with respect to its controls."""
+        q, d, n, nb = self.q, self.dim, self.primaries, self.num_biarcs
+        prim, bi = self._local_params(s)
+        width = 2 * q + 1
+
+        def flat_primary(theta, frame):
+            a, c, b, w = self._local_primary(theta, frame)
+            return torch.cat([a, c, b, w[..., None]], -1)
+
+        def flat_biarc(theta, frame, frame_next):
+            arcs = self._local_biarc(theta, frame, frame_next)
+            return torch.cat([torch.cat([a, c, b, w[..., None]], -1) for a, c, b, w in arcs], -1)
+
+        gp = _batched_jacobian(flat_primary, prim, self.frames)                 # (n, 3d+1, q)
+        gp = torch.cat([gp, gp.new_zeros(n, 3 * d + 1, width - q)], 2)
+        nxt = torch.arange(1, nb + 1, device=s.device) % n
+        if nb:
+            gb = _batched_jacobian(flat_biarc, bi, self.frames[:nb], self.frames[nxt])
+            gb = gb.reshape(nb, 2, 3 * d + 1, width)
+        else:  # a single primary arc
+            gb = s.new_zeros(0, 2, 3 * d + 1, width)
+        ip = self.primary_offsets()[:, None] + torch.arange(q, device=s.device)
+        ip = torch.cat([ip, ip[:, :1].expand(n, width - q)], 1)
+        ib = self._biarc_index()
+        grads, index = self._interleave((gp, ip), (gb[:, 0], ib), (gb[:, 1], ib))
+
+        ctl = self.controls(s)
+        seg, u = self.locate(t)
+        a, c, b, w = ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg]
+        b0, b1, b2, total = geo.bernstein_weights(u, w)
+        y = geo.evaluate(a, c, b, w, u)
+        g = grads[seg]                                                         # (N, 3d+1, B)
+        values = ((b0 / total)[:, None, None] * g[:, :d] + (b1 / total)[:, None, None] * g[:, d:2 * d]
+                  + (b2 / total)[:, None, None] * g[:, 2 * d:3 * d]
+                  + (2 * u * (1 - u) / total)[:, None, None] * (c - y)[:, :, None] * g[:, 3 * d:3 * d + 1])
+        return LocalJacobian(values, index[seg], self.num_params)
+
+    # --------------------------------------------------------- foot points
+    def foot_points(self, s: Tensor, data: Tensor) -> Tensor:
+        """Closed-form closest points on every segment (Section 3.3), the global minimum
+        over all segments; curve ends are the clamped ends of the end segments."""
+        ctl = self.controls(s)
+        q = data[:, None, :]
+        u = geo.closest_parameter(q, ctl.a, ctl.c, ctl.b, ctl.w)                # (M, S)
+        y = geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w, u)                         # (M, S, d)
+        best = ((y - q) ** 2).sum(-1).argmin(1)
+        return best.to(data.dtype) + u.gather(1, best[:, None])[:, 0]
+
+    # ---------------------------------------------------------------- hooks
+    def parameter_scale(self, s: Tensor) -> Tensor:
+        m, h, k, w, ell = self.split(s)
+        # Rotation invariant, so that damping does not depend on how the data are posed.
+        size = 2 * (m - m.mean(0)).norm(dim=1).max() + 2 * (h * h).mean()
+        size = size.clamp(min=torch.finfo(s.dtype).tiny)
+        d, q = self.dim, self.q
+        block = s.new_ones(q + 1)
+        block[:d] = size
+        block[d] = size.sqrt()
+        block[d + 1] = size
+        block[q] = size
+        return block.repeat(self.primaries)[: self.num_params]
+
+    def band_order(self) -> Tensor:
+        """Blocks in the order 0, n−1, 1, n−2, ... for closed curves (a cyclic chain
+        folded into a band of twice the width); the natural order for open ones."""
+        n, q = self.primaries, self.q
+        device = self.frames.device
+        if not self.closed:
+            return torch.arange(self.num_params, device=device)
+        folded = torch.stack([torch.arange(n, device=device), n - 1 - torch.arange(n, device=device)], 1)
+        blocks = folded.reshape(-1)[:n]
+        return (blocks[:, None] * (q + 1) + torch.arange(q + 1, device=device)).reshape(-1)
+
+    def rechart(self, s: Tensor):
+        """Move each chart's anchor to the current rotation and reset ``w`` to zero."""
+        m, h, k, w, ell = self.split(s)
+        e1, e2 = geo.rotate_axes(self.frames, w)
+        frames = geo.frame_from_axes(e1, e2)
+        return self.with_frames(frames), self.join(m, h, k, torch.zeros_like(w), ell)
+
+    def is_valid(self, s: Tensor) -> bool:
+        if not bool(torch.isfinite(s).all()):
+            return False
+        m, h, k, w, ell = self.split(s)
+        ctl = self.controls(s)
+        finite = all(bool(torch.isfinite(x).all()) for x in (ctl.a, ctl.b, ctl.c, ctl.w))
+        return finite and bool((h.abs() > 0).all()) and bool((ctl.w.abs() > 1e-8).all()) \
+            and bool((ctl.w > -1 + 1e-8).all())
+
+    def select_refinement(self, stats, violating) -> list[int]:
+        """Section 3.4: three arcs, those breaking the criterion with the largest error
+        sums ε_j first, then the largest remaining ε_j; an arc may be listed more than
+        once when there are fewer than three arcs."""
+        order = torch.argsort(stats.error_sum, descending=True).tolist()
+        bad = [j for j in order if bool(violating[j])]
+        chosen = (bad + [j for j in order if j not in bad])[:3]
+        while len(chosen) < 3:
+            chosen.append(chosen[0])
+        return chosen
+
+    # ----------------------------------------------------------- refinement
+    def refine(self, s: Tensor, segments: Sequence[int]):
+        """Split the listed segments (a segment listed r times into r + 1 arcs of equal
+        sweep) and re-label: arcs ``3i`` become primary arcs, the pairs between them
+        biarcs with ℓ = (A − b)·T (Section 3.4).  Arcs longer than a semicircle are
+        split as well, since a primary arc must be shorter.  The curve is unchanged."""
+        counts = torch.zeros(self.num_segments, dtype=torch.long)
+        for j in segments:
+            if not 0 <= int(j) < self.num_segments:
+                raise ValueError(f"segment {j} out of range 0..{self.num_segments - 1}")
+            counts[int(j)] += 1
+        ctl = self.controls(s.detach())
+        long_arcs = (ctl.w <= 0.05).cpu() & (counts == 0)
+        counts[long_arcs] = 1
+        missing = (-int(counts.sum())) % 3
+        if missing:
+            worst = int(segments[0]) if len(segments) else int(torch.argmax(counts))
+            counts[worst] += missing
+        arcs = _split_all(ctl, counts)
+        return arcs_to_spline(*arcs, closed=self.closed, like=self.frames)
+
+
+def _batched_jacobian(fn, theta: Tensor, *args: Tensor) -> Tensor:
+    """``∂fn/∂θ`` for a batch ``θ: (n, p)`` -> ``(n, out, p)``, by forward-mode AD with
+    all ``p`` tangents at once (each row repeated ``p`` times): plain batched tensor
+    operations, much cheaper than ``vmap(jacfwd(...))`` for these small functions."""
+    n, p = theta.shape
+    primal = theta.repeat_interleave(p, 0)
+    tangent = torch.eye(p, dtype=theta.dtype, device=theta.device).repeat(n, 1)
+    repeated = [a.repeat_interleave(p, 0) for a in args]
+    with fwAD.dual_level():
+        out = fn(fwAD.make_dual(primal, tangent), *repeated)
+        jac = fwAD.unpack_dual(out).tangent
+    if jac is None:  # the output does not depend on θ
+        jac = torch.zeros_like(out)
+    return jac.reshape(n, p, -1).transpose(1, 2)
+
+
+def _split_all(ctl: SegmentControls, counts: Tensor):
+    """Arcs ``(a, c, b, w)`` after splitting segment ``j`` into ``counts[j] + 1`` pieces."""
+    pieces = []
+    for j in range(ctl.w.shape[0]):
+        arc = (ctl.a[j], ctl.c[j], ctl.b[j], ctl.w[j])
+        for r in range(int(counts[j]), 0, -1):
+            u = geo.split_parameter(arc[3], arc[3].new_tensor(1.0 / (r + 1)))
+            first, arc = geo.split_arcs(*arc, u)
+            pieces.append(first)
+        pieces.append(arc)
+    return tuple(torch.stack([p[i] for p in pieces]) for i in range(4))
+
+
+def arcs_to_spline(a: Tensor, c: Tensor, b: Tensor, w: Tensor, *, closed: bool, like: Tensor):
+    """Shape parameters of the arc spline whose segments are the given G1 chain of arcs
+    ``a, c, b (S, d)``, ``w (S,)``; ``S ≡ 1 (mod 3)`` for open, ``≡ 0`` for closed curves.
+
+    Returns:
+        ``(family, s)``.
+    """
+    count = w.shape[0]
+    if count % 3 != (0 if closed else 1):
+        raise ValueError(f"{count} arcs cannot form {'a closed' if closed else 'an open'} arc spline")
+    prim = torch.arange(0, count, 3, device=w.device)
+    pa, pc, pb, pw = a[prim], c[prim], b[prim], w[prim]
+    if bool((pw <= 0).any()):
+        raise ValueError("a primary arc must be shorter than a semicircle")
+    m = 0.5 * (pa + pb)
+    half = 0.5 * (pa - pb).norm(dim=-1)
+    e1 = geo._unit(pa - pb)
+    lift = (pc - m) - geo._dot(pc - m, e1)[:, None] * e1
+    if a.shape[1] == 2:
+        e2 = geo.perp2(e1)
+    else:
+        straight = lift.norm(dim=-1) <= 1e-14 * half
+        e2 = torch.where(straight[:, None], geo.any_perpendicular(e1), geo._unit(lift))
+    frames = geo.frame_from_axes(e1, e2)
+    k = geo._dot(pc - m, frames[..., 1])
+    h = half.sqrt()
+    n = prim.shape[0]
+    nb = n if closed else n - 1
+    first = prim[:nb] + 1
+    tangent = geo._unit(pb[:nb] - pc[:nb])
+    ell = geo._dot(c[first] - pb[:nb], tangent)
+    family = ArcSplineFamily(frames.to(like), closed)
+    w_chart = m.new_zeros(n, _rotation_size(a.shape[1]))
+    return family, family.join(m, h, k, w_chart, ell)

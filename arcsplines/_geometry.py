@@ -1,0 +1,263 @@
+"""Geometry of circular arcs as rational quadratic Bézier segments.
+
+Every segment of an arc spline is stored by its control points ``a, c, b`` (start,
+tangent intersection, end) and weight ``w = cos φ``, φ the half sweep angle (w < 0 for
+an arc longer than a semicircle).  Functions take leading batch dimensions ``...`` and
+work the same under ``torch.func.vmap``; ``d`` is 2 or 3.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+_TINY = 1e-300
+
+
+def _dot(x: Tensor, y: Tensor) -> Tensor:
+    return (x * y).sum(-1)
+
+
+def _unit(x: Tensor) -> Tensor:
+    """x / |x|, with 0 for a zero vector (no NaN, also under autograd)."""
+    n2 = _dot(x, x)
+    safe = torch.where(n2 > _TINY, n2, torch.ones_like(n2))
+    return torch.where((n2 > _TINY)[..., None], x / safe.sqrt()[..., None], torch.zeros_like(x))
+
+
+def cross(x: Tensor, y: Tensor) -> Tensor:
+    """Cross product of ``(..., 3)`` vectors (written out: much cheaper than
+    ``torch.linalg.cross`` under ``vmap``)."""
+    x0, x1, x2 = x.unbind(-1)
+    y0, y1, y2 = y.unbind(-1)
+    return torch.stack([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0], -1)
+
+
+def perp2(x: Tensor) -> Tensor:
+    """Rotation of planar vectors ``(..., 2)`` by +90°."""
+    return torch.stack([-x[..., 1], x[..., 0]], -1)
+
+
+# ------------------------------------------------------------------- rotations
+def rotate_axes(frame: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+    """First two columns of ``U = frame · exp([w]×)``.
+
+    The rotation is a local chart around the anchor ``frame``: it is regular at every
+    configuration (w = 0 in particular), unlike the zxz Euler angles of eq. (5).
+
+    Args:
+        frame: ``(..., d, d)`` rotation matrices.
+        w: ``(..., 3)`` rotation vector (d = 3) or ``(..., 1)`` angle (d = 2).
+
+    Returns:
+        ``U e1, U e2``, each ``(..., d)``.
+    """
+    d = frame.shape[-1]
+    if d == 2:
+        cw, sw = torch.cos(w[..., 0]), torch.sin(w[..., 0])
+        r1 = torch.stack([cw, sw], -1)
+        r2 = torch.stack([-sw, cw], -1)
+    else:
+        theta2 = _dot(w, w)
+        small = theta2 < 1e-8
+        safe = torch.where(small, torch.ones_like(theta2), theta2)
+        theta = safe.sqrt()
+        # sin θ / θ and (1 − cos θ) / θ², by their series where θ is tiny.
+        sinc = torch.where(small, 1 - theta2 / 6 + theta2 ** 2 / 120, torch.sin(theta) / theta)
+        cosc = torch.where(small, 0.5 - theta2 / 24 + theta2 ** 2 / 720, (1 - torch.cos(theta)) / safe)
+        eye = torch.eye(3, dtype=w.dtype, device=w.device)
+
+        def rot(e):
+            e = e.expand_as(w)
+            wxe = cross(w, e)
+            return e + sinc[..., None] * wxe + cosc[..., None] * cross(w, wxe)
+
+        r1, r2 = rot(eye[0]), rot(eye[1])
+    return (frame @ r1[..., None])[..., 0], (frame @ r2[..., None])[..., 0]
+
+
+def frame_from_axes(e1: Tensor, e2: Tensor) -> Tensor:
+    """Rotation matrices ``(..., d, d)`` with first columns ``e1, e2`` (orthonormalised)."""
+    e1 = _unit(e1)
+    if e1.shape[-1] == 2:
+        return torch.stack([e1, perp2(e1)], -1)
+    e2 = _unit(e2 - _dot(e2, e1)[..., None] * e1)
+    return torch.stack([e1, e2, cross(e1, e2)], -1)
+
+
+def any_perpendicular(e1: Tensor) -> Tensor:
+    """A unit vector orthogonal to each unit vector ``e1: (..., d)``."""
+    if e1.shape[-1] == 2:
+        return perp2(e1)
+    helper = torch.zeros_like(e1)
+    axis = e1.abs().argmin(-1, keepdim=True)
+    helper.scatter_(-1, axis, 1.0)
+    return _unit(cross(e1, helper))
+
+
+# ------------------------------------------------------------ shape parameters
+def primary_controls(m: Tensor, h: Tensor, k: Tensor, w: Tensor, frame: Tensor):
+    """Control points and weight of primary arcs, eq. (4).
+
+    Args:
+        m: ``(..., d)`` chord midpoints; h, k: ``(...)``; w: rotation chart
+        coordinates; frame: ``(..., d, d)`` chart anchors.
+
+    Returns:
+        ``a, c, b`` each ``(..., d)`` and the weight ``(...)``.
+    """
+    u1, u2 = rotate_axes(frame, w)
+    h2 = h * h
+    a = m + h2[..., None] * u1
+    b = m - h2[..., None] * u1
+    c = m + k[..., None] * u2
+    weight = h2 / torch.sqrt(h2 * h2 + k * k).clamp(min=_TINY)
+    return a, c, b, weight
+
+
+def biarc_controls(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Tensor):
+    """The two arcs of the biarc with shape parameter ℓ, eqs. (6)-(8).
+
+    It joins a primary arc ending at ``b`` (tangent intersection ``c``) to the next one
+    starting at ``a_next`` (tangent intersection ``c_next``).
+
+    Returns:
+        ``(A, B, C, lhat, w1, w2)``: the first arc is ``(b, A, B; w1)``, the second
+        ``(B, C, a_next; w2)``; ``lhat`` is ℓ̂ from eq. (8), linear in ℓ̂.
+    """
+    t = _unit(b - c)
+    t_next = _unit(c_next - a_next)
+    v = b - a_next
+    num = _dot(v, v) + 2 * ell * _dot(v, t)
+    den = 2 * _dot(v, t_next) + 2 * ell * (_dot(t, t_next) - 1)
+    lhat = -num / den
+    big_a = b + ell[..., None] * t
+    big_c = a_next - lhat[..., None] * t_next
+    joint = big_a + (ell / (ell + lhat))[..., None] * (big_c - big_a)
+    w1 = (joint - b).norm(dim=-1) / (2 * ell)
+    w2 = (a_next - joint).norm(dim=-1) / (2 * lhat)
+    return big_a, joint, big_c, lhat, w1, w2
+
+
+def initial_biarc_length(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor) -> Tensor:
+    """The positive root ℓ of eq. (8) with ℓ̂ = ℓ (Section 3.1), ``(...)``.
+
+    Solves ``2(T·T̂ − 1) ℓ² + 2 V·(T + T̂) ℓ + V·V = 0`` in the cancellation-free form.
+    """
+    t = _unit(b - c)
+    t_next = _unit(c_next - a_next)
+    v = b - a_next
+    qa = 2 * (_dot(t, t_next) - 1)
+    qb = 2 * _dot(v, t + t_next)
+    qc = _dot(v, v)
+    root = torch.sqrt((qb * qb - 4 * qa * qc).clamp(min=0))
+    stable = 2 * qc / (root - qb).clamp(min=_TINY)  # qb ≤ 0: no cancellation
+    other = (qb + root) / (-qa).clamp(min=_TINY)      # qb > 0: no cancellation
+    ell = torch.where(qb <= 0, stable, other)
+    # Parallel tangents with the next arc behind: no positive root; any ℓ gives a biarc.
+    fallback = v.norm(dim=-1) / 4
+    return torch.where(torch.isfinite(ell) & (ell > 0), ell, fallback)
+
+
+# ------------------------------------------------------------------ evaluation
+def bernstein_weights(u: Tensor, w: Tensor):
+    """``(1−u)², 2u(1−u)w, u²`` and their sum, each ``(...)``."""
+    b0 = (1 - u) ** 2
+    b1 = 2 * u * (1 - u) * w
+    b2 = u * u
+    return b0, b1, b2, b0 + b1 + b2
+
+
+def evaluate(a: Tensor, c: Tensor, b: Tensor, w: Tensor, u: Tensor) -> Tensor:
+    """Points of rational quadratic segments at local parameters ``u: (...)``."""
+    b0, b1, b2, total = bernstein_weights(u, w)
+    return (b0[..., None] * a + b1[..., None] * c + b2[..., None] * b) / total[..., None]
+
+
+def derivative(a: Tensor, c: Tensor, b: Tensor, w: Tensor, u: Tensor) -> Tensor:
+    """``dy/du`` of rational quadratic segments, ``(..., d)``."""
+    b0, b1, b2, total = bernstein_weights(u, w)
+    y = (b0[..., None] * a + b1[..., None] * c + b2[..., None] * b) / total[..., None]
+    dn = (-2 * (1 - u))[..., None] * a + (2 * (1 - 2 * u) * w)[..., None] * c + (2 * u)[..., None] * b
+    dw = -2 * (1 - u) + 2 * (1 - 2 * u) * w + 2 * u
+    return (dn - dw[..., None] * y) / total[..., None]
+
+
+# ---------------------------------------------------------- arcs as circles
+def arc_frame(a: Tensor, c: Tensor, b: Tensor, w: Tensor):
+    """Chord midpoint, chord direction, apex direction, half chord, sin φ.
+
+    The apex direction points from the chord midpoint to the arc's middle (towards
+    ``c`` for w > 0, away from it for w < 0).  ``sin φ`` is taken from the height of
+    ``c`` above the chord, which keeps nearly straight arcs accurate.
+    """
+    mid = 0.5 * (a + b)
+    chord = b - a
+    half = 0.5 * chord.norm(dim=-1)
+    ex = _unit(chord)
+    lift = (c - mid) - _dot(c - mid, ex)[..., None] * ex
+    leg = (c - a).norm(dim=-1)
+    sin_phi = torch.where(leg > 0, lift.norm(dim=-1) / leg.clamp(min=_TINY), torch.zeros_like(leg))
+    ey = torch.sign(w)[..., None] * _unit(lift)
+    return mid, ex, ey, half, sin_phi
+
+
+def closest_parameter(q: Tensor, a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> Tensor:
+    """Local parameter ``u ∈ [0, 1]`` of the point of each arc closest to ``q``.
+
+    Closed form (Section 3.3): the direction from the circle's centre to the projection
+    of ``q`` into the arc's plane gives the angle θ from the arc's middle; the arc's
+    parameter is ``u = (1 + tan(θ/2) / tan(φ/2)) / 2``, clamped to the arc's ends
+    outside the sweep.  The ratio is formed without dividing by sin φ, so lines
+    (φ = 0) need no special case.  Points on an arc's axis are equidistant from it
+    and get its middle.
+
+    Args:
+        q: ``(..., d)`` query points, broadcast against the segments ``(..., d)``.
+
+    Returns:
+        ``(...)`` local parameters.
+    """
+    mid, ex, ey, half, sin_phi = arc_frame(a, c, b, w)
+    rel = q - mid
+    qx, qy = _dot(rel, ex), _dot(rel, ey)
+    x = qx * sin_phi
+    y = qy * sin_phi + half * w
+    r = torch.sqrt(x * x + y * y)
+    denom = r + y
+    ratio = torch.where(denom > 0, qx * (1 + w) / denom.clamp(min=_TINY),
+                        torch.sign(qx) * torch.inf)
+    ratio = torch.nan_to_num(ratio, nan=0.0).clamp(-1.0, 1.0)
+    return 0.5 * (1 + ratio)
+
+
+def split_parameter(w: Tensor, fraction: Tensor) -> Tensor:
+    """Local parameter of the point that cuts an arc at ``fraction`` of its sweep.
+
+    Uses ``u/(1−u) = |a y| / |y b| = sin(fφ) / sin((1−f)φ)``, φ = acos w.
+    """
+    phi = torch.acos(w.clamp(-1.0, 1.0))
+    first = fraction * torch.sinc(fraction * phi / torch.pi)
+    second = (1 - fraction) * torch.sinc((1 - fraction) * phi / torch.pi)
+    return first / (first + second)
+
+
+def split_arcs(a: Tensor, c: Tensor, b: Tensor, w: Tensor, u: Tensor):
+    """Split rational quadratic segments at ``u: (...)`` by de Casteljau in homogeneous
+    coordinates; both halves are returned in standard form (end weights 1).
+
+    Returns:
+        ``(a1, c1, b1, w1), (a2, c2, b2, w2)``.
+    """
+    uu = u[..., None]
+    p1 = w[..., None] * c
+    q1h = (1 - uu) * a + uu * p1
+    q1w = (1 - u) + u * w
+    r1h = (1 - uu) * p1 + uu * b
+    r1w = (1 - u) * w + u
+    q2h = (1 - uu) * q1h + uu * r1h
+    q2w = (1 - u) * q1w + u * r1w
+    joint = q2h / q2w[..., None]
+    first = (a, q1h / q1w[..., None], joint, q1w / q2w.sqrt())
+    second = (joint, r1h / r1w[..., None], b, r1w / q2w.sqrt())
+    return first, second

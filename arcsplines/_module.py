@@ -1,0 +1,184 @@
+"""``ArcSpline``: a fitted arc spline as an ``nn.Module``, with its exact geometry."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from . import _geometry as geo
+from ._family import ArcSplineFamily
+
+__all__ = ["ArcSpline"]
+
+
+class ArcSpline(nn.Module):
+    """A G1 circular arc spline; its shape parameters are the ``nn.Parameter`` ``s``.
+
+    ``forward`` is differentiable in ``s`` (gradient-based optimisers can act on it);
+    every other method is exact geometry of the current parameters.
+
+    Args:
+        family: the topology (:class:`ArcSplineFamily`).
+        s: ``(P,)`` shape parameters.
+    """
+
+    def __init__(self, family: ArcSplineFamily, s: Tensor):
+        super().__init__()
+        if s.shape != (family.num_params,):
+            raise ValueError(f"s must have shape ({family.num_params},), got {tuple(s.shape)}")
+        self.family = family
+        self.s = nn.Parameter(s.detach().clone())
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """``(0, S)``; segment ``j`` covers ``[j, j + 1]``."""
+        return self.family.domain
+
+    @property
+    def dim(self) -> int:
+        return self.family.dim
+
+    @property
+    def closed(self) -> bool:
+        return self.family.closed
+
+    @property
+    def num_segments(self) -> int:
+        return self.family.num_segments
+
+    def forward(self, t: Tensor) -> Tensor:
+        """Points ``(N, d)`` at parameters ``t: (N,)`` within :attr:`domain`."""
+        return self.family.points(self.s, torch.as_tensor(t, dtype=self.s.dtype, device=self.s.device))
+
+    @torch.no_grad()
+    def tangent(self, t: Tensor) -> Tensor:
+        """Unit tangents ``(N, d)`` at ``t: (N,)``."""
+        d = self.family.tangents(self.s, torch.as_tensor(t, dtype=self.s.dtype, device=self.s.device))
+        return d / d.norm(dim=1, keepdim=True)
+
+    @torch.no_grad()
+    def closest(self, q) -> tuple[Tensor, Tensor, Tensor]:
+        """Global closest points to queries ``q: (K, d)``.
+
+        Returns:
+            ``t (K,)``, foot points ``(K, d)``, distances ``(K,)``.
+        """
+        q = torch.as_tensor(q, dtype=self.s.dtype, device=self.s.device)
+        if q.ndim != 2 or q.shape[1] != self.dim:
+            raise ValueError(f"q must have shape (K, {self.dim}), got {tuple(q.shape)}")
+        t = self.family.foot_points(self.s, q)
+        feet = self.family.points(self.s, t)
+        return t, feet, (q - feet).norm(dim=1)
+
+    @torch.no_grad()
+    def _circles(self):
+        ctl = self.family.controls(self.s)
+        mid, ex, ey, half, sin_phi = geo.arc_frame(ctl.a, ctl.c, ctl.b, ctl.w)
+        phi = torch.atan2(sin_phi, ctl.w)
+        return ctl, mid, ey, half, sin_phi, phi
+
+    @torch.no_grad()
+    def segment_lengths(self) -> Tensor:
+        """Exact length of every segment, ``(S,)``: ``2 c_h φ / sin φ`` (c_h the half
+        chord, φ the half sweep), ``2 c_h`` for a line."""
+        _, _, _, half, sin_phi, phi = self._circles()
+        ratio = torch.where(sin_phi > 1e-8, phi / sin_phi.clamp(min=1e-300), 1 + phi * phi / 6)
+        return 2 * half * ratio
+
+    def length(self) -> Tensor:
+        """Exact arc length of the whole curve (a scalar tensor)."""
+        return self.segment_lengths().sum()
+
+    @torch.no_grad()
+    def point_at_length(self, length) -> Tensor:
+        """Points ``(N, d)`` at arc lengths ``length: (N,)`` from the start, exactly
+        (no numerical inversion: within an arc the length is proportional to the angle,
+        and the angle gives the rational parameter in closed form)."""
+        length = torch.as_tensor(length, dtype=self.s.dtype, device=self.s.device).reshape(-1)
+        seg_len = self.segment_lengths()
+        total = seg_len.sum()
+        if bool(((length < 0) | (length > total * (1 + 1e-12))).any()):
+            raise ValueError(f"arc lengths must lie in [0, {float(total)}]")
+        cum = torch.cat([seg_len.new_zeros(1), seg_len.cumsum(0)])
+        seg = (torch.searchsorted(cum, length, right=True) - 1).clamp(0, self.num_segments - 1)
+        fraction = ((length - cum[seg]) / seg_len[seg].clamp(min=1e-300)).clamp(0, 1)
+        ctl = self.family.controls(self.s)
+        u = geo.split_parameter(ctl.w[seg], fraction)
+        return self.family.points(self.s, seg.to(self.s.dtype) + u)
+
+    @torch.no_grad()
+    def segments(self) -> list[dict]:
+        """Every segment as plain geometry.
+
+        An arc: ``kind="arc"``, ``start``, ``end``, ``centre``, ``radius``, ``normal``
+        (unit axis; the arc runs counter-clockwise about it from start to end; in the
+        plane a scalar ±1), ``sweep`` (radians, in (0, 2π)).  A line: ``kind="line"``,
+        ``start``, ``end``.  Both carry ``primary`` (a primary arc, or part of a biarc).
+        """
+        ctl, mid, ey, half, sin_phi, phi = self._circles()
+        out = []
+        for j in range(self.num_segments):
+            primary = j % 3 == 0
+            start, end = ctl.a[j], ctl.b[j]
+            if float(sin_phi[j]) <= 1e-12:
+                out.append(dict(kind="line", start=start, end=end, primary=primary))
+                continue
+            radius = half[j] / sin_phi[j]
+            centre = mid[j] - ey[j] * radius * ctl.w[j]
+            tangent = geo._unit(ctl.c[j] - start) * torch.sign(ctl.w[j])
+            if self.dim == 3:
+                normal = geo._unit(geo.cross(start - centre, tangent))
+            else:
+                r = start - centre
+                normal = torch.sign(r[0] * tangent[1] - r[1] * tangent[0])
+            out.append(dict(kind="arc", start=start, end=end, centre=centre, radius=radius,
+                            normal=normal, sweep=2 * phi[j], primary=primary))
+        return out
+
+    @torch.no_grad()
+    def euler_angles_zxz(self) -> Tensor:
+        """The paper's zxz Euler angles ``(α, β, γ)`` of each primary arc's rotation
+        ``U = R(γ) R(β) R(α)`` (eq. 5), ``(n, 3)``; at β = 0, where they are singular,
+        γ is set to 0.  Only for curves in space."""
+        if self.dim != 3:
+            raise ValueError("zxz Euler angles describe rotations in space (d = 3)")
+        m, h, k, w, ell = self.family.split(self.s)
+        e1, e2 = geo.rotate_axes(self.family.frames, w)
+        u = geo.frame_from_axes(e1, e2)
+        return rotation_to_zxz(u)
+
+    def extra_repr(self) -> str:
+        kind = "closed" if self.closed else "open"
+        return f"{kind}, dim={self.dim}, segments={self.num_segments}"
+
+
+def zxz_rotation(angles: Tensor) -> Tensor:
+    """The matrix of eq. (5) for angles ``(..., 3)`` = (α, β, γ); ``(..., 3, 3)``."""
+    def rz(x):
+        c, s = torch.cos(x), torch.sin(x)
+        o, z = torch.ones_like(x), torch.zeros_like(x)
+        return torch.stack([torch.stack([c, s, z], -1), torch.stack([-s, c, z], -1),
+                            torch.stack([z, z, o], -1)], -2)
+
+    def rx(x):
+        c, s = torch.cos(x), torch.sin(x)
+        o, z = torch.ones_like(x), torch.zeros_like(x)
+        return torch.stack([torch.stack([o, z, z], -1), torch.stack([z, c, s], -1),
+                            torch.stack([z, -s, c], -1)], -2)
+
+    alpha, beta, gamma = angles.unbind(-1)
+    return rz(gamma) @ rx(beta) @ rz(alpha)
+
+
+def rotation_to_zxz(u: Tensor) -> Tensor:
+    """Inverse of :func:`zxz_rotation`: ``(..., 3, 3)`` -> ``(..., 3)``, β ∈ [0, π]."""
+    beta = torch.atan2(torch.hypot(u[..., 2, 0], u[..., 2, 1]), u[..., 2, 2])
+    alpha = torch.atan2(u[..., 2, 0], -u[..., 2, 1])
+    gamma = torch.atan2(u[..., 0, 2], u[..., 1, 2])
+    singular = torch.hypot(u[..., 2, 0], u[..., 2, 1]) < 1e-12
+    # β = 0 (or π): only α ± γ is defined; put all of it into α.
+    alpha = torch.where(singular, torch.atan2(u[..., 0, 1], u[..., 0, 0]), alpha)
+    gamma = torch.where(singular, torch.zeros_like(gamma), gamma)
+    return torch.stack([alpha, beta, gamma], -1)
