@@ -1,0 +1,24 @@
+"""Planar Pythagorean-hodograph (PH) spline curves fitted by the evolution process
+(Aigner, Šír, Jüttler, "Least-squares approximation by Pythagorean hodograph spline
+curves via an evolution process").
+
+The preimage ``z(u) = α(u) + iβ(u)`` is a B-spline of order ``k`` on fixed knots; the
+curve is ``c(u) = (x0, y0) + ∫ z²``: PH cubics for ``k = 2``.  Public pieces:
+
+- :class:`PHSplineFamily` — the topology (order, knots) as an engine shape family.
+- :class:`PHSpline` — a curve as an ``nn.Module`` (points, closest points, exact length,
+  offsets, Bézier control points, refinement).
+- :func:`fit` — evolve an initial curve towards ordered data, inserting knots until
+  every point is within ``tol``.
+- :func:`initial_line` (the paper's) and :func:`initial_tangent` (the default).
+- :func:`length_regularizer` (eq. 29) and :func:`tikhonov_regularizer`, also for the
+  engine's ``schedule`` (change ``L_e`` and the weights during an evolution).
+"""
+
+from ._family import PHSplineFamily
+from ._fit import (endpoint_regularizer, fit, initial_line, initial_tangent, length_regularizer,
+                   tikhonov_regularizer)
+from ._module import PHSpline
+
+__all__ = ["PHSpline", "endpoint_regularizer", "PHSplineFamily", "fit", "initial_line", "initial_tangent",
+           "length_regularizer", "tikhonov_regularizer"]

@@ -1,0 +1,407 @@
+"""The planar PH-spline family: preimage B-spline z = α + iβ, hodograph z², curve by exact
+integration (Aigner, Šír, Jüttler, Section 4).
+
+Shape parameters (eq. 23): ``s = (x0, y0, α_0..α_{n-1}, β_0..β_{n-1})``, ``P = 2n + 2``.
+Curve parameter ``t ∈ [0, S]``: span ``j`` (the ``j``-th knot interval of positive length)
+is ``t ∈ [j, j + 1]``, mapped linearly onto ``[u_μ, u_{μ+1}]``; ``w = t − j`` is the local
+variable in which all span polynomials are stored (power basis, lowest degree first).
+Shapes: ``N`` curve parameters, ``M`` data points, ``k`` the order, ``S`` spans.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from evolution import LocalJacobian, SegmentStats, ShapeFamily
+
+from ._bspline import (bernstein_from_power, conv_tensor, insert_knot, open_uniform_knots,
+                       spans_of, validate_knots)
+from ._roots import horner, roots_in_unit_interval
+
+__all__ = ["PHSplineFamily"]
+
+# (points × candidate spans) handled at once by the foot-point search: bounds memory.
+_PAIR_CHUNK = 1 << 16
+
+
+def _poly_eval(coefs: Tensor, w: Tensor) -> Tensor:
+    """``coefs (N, D + 1, ...)`` at ``w (N,)`` -> ``(N, ...)`` (Horner along dim 1)."""
+    shape = (-1,) + (1,) * (coefs.ndim - 2)
+    ww = w.reshape(shape)
+    out = coefs[:, -1]
+    for p in range(coefs.shape[1] - 2, -1, -1):
+        out = out * ww + coefs[:, p]
+    return out
+
+
+def _integrate(coefs: Tensor, dim: int) -> Tensor:
+    """Power coefficients of ``∫_0^w`` along ``dim`` (one more coefficient, zero constant)."""
+    d = coefs.shape[dim]
+    shape = [1] * coefs.ndim
+    shape[dim] = d
+    inv = 1.0 / torch.arange(1, d + 1, dtype=coefs.dtype, device=coefs.device).reshape(shape)
+    zero_shape = list(coefs.shape)
+    zero_shape[dim] = 1
+    return torch.cat([coefs.new_zeros(zero_shape), coefs * inv], dim=dim)
+
+
+def _polish_winner(f: Tensor, rel: Tensor, w: Tensor, dist2: Tensor, steps: int = 2):
+    """Newton steps on ``f (Q, D + 1)`` from each pair's best candidate ``w (Q,)``.
+
+    The distance is flat at its minimum, so candidates a rounding apart in distance may be
+    ~1e-9 apart in ``w``; a step is kept only where it shrinks ``|f|`` without lengthening
+    the distance ``dist2 (Q,)`` (so a minimum at a span end never slides inwards)."""
+    deriv = f[:, 1:] * torch.arange(1, f.shape[1], dtype=f.dtype, device=f.device)
+    val = horner(f, w[:, None])[:, 0]
+    for _ in range(steps):
+        slope = horner(deriv, w[:, None])[:, 0]
+        ok = slope.abs() > 0
+        trial = torch.where(ok, w - val / torch.where(ok, slope, torch.ones_like(slope)), w).clamp(0.0, 1.0)
+        val_t = horner(f, trial[:, None])[:, 0]
+        gap = torch.stack([horner(rel[:, :, d], trial[:, None])[:, 0] for d in range(2)], dim=-1)
+        d2 = (gap * gap).sum(-1)
+        keep = (val_t.abs() < val.abs()) & (d2 <= dist2 * (1 + 4 * torch.finfo(f.dtype).eps))
+        w = torch.where(keep, trial, w)
+        val = torch.where(keep, val_t, val)
+        dist2 = torch.where(keep, d2, dist2)
+    return w, dist2
+
+
+class PHSplineFamily(ShapeFamily):
+    """Planar PH splines whose preimage is a B-spline of order ``k`` on fixed knots.
+
+    ``k = 2`` (piecewise linear preimage) gives C¹ PH cubic splines; in general the curve
+    has degree ``2k − 1`` per span and the foot-point polynomial degree ``4k − 3``.
+
+    Args:
+        order: ``k ≥ 1``.
+        knots: the full knot vector ``(n + k,)``; default open uniform on ``[0, segments]``.
+        segments: span count of the default knot vector (ignored when ``knots`` is given).
+    """
+
+    dim = 2
+    closed = False
+
+    def __init__(self, order: int = 2, knots=None, *, segments: int = 2):
+        if int(order) != order or order < 1:
+            raise ValueError(f"order must be a positive integer, got {order}")
+        order = int(order)
+        u = open_uniform_knots(int(segments), order) if knots is None else validate_knots(knots, order)
+        self.order = order
+        self._knots = u
+        self.num_coefs = u.size - order
+        self.num_params = 2 + 2 * self.num_coefs
+        spans = spans_of(u, order)
+        self.num_segments = int(spans.mu.size)
+        self._np = dict(basis=spans.basis, first=spans.first, left=spans.left, width=spans.width,
+                        conv=conv_tensor(order, order),
+                        conv_f=conv_tensor(2 * order - 1, 2 * order),
+                        bern=bernstein_from_power(2 * order - 1))
+        self._cache: dict = {}
+
+    # ------------------------------------------------------------------ basics
+    @property
+    def knots(self) -> tuple[float, ...]:
+        """The knot vector ``(n + k,)`` as floats."""
+        return tuple(float(x) for x in self._knots)
+
+    @property
+    def knot_domain(self) -> tuple[float, float]:
+        """``(u_{k-1}, u_n)``: the preimage's parameter interval."""
+        return float(self._knots[self.order - 1]), float(self._knots[self.num_coefs])
+
+    def __repr__(self) -> str:
+        return f"PHSplineFamily(order={self.order}, segments={self.num_segments}, knots={list(self.knots)})"
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, PHSplineFamily) and other.order == self.order
+                and np.array_equal(other._knots, self._knots))
+
+    def __hash__(self) -> int:
+        return hash((self.order, self._knots.tobytes()))
+
+    def _c(self, ref: Tensor) -> dict:
+        """The topology constants as tensors of ``ref``'s dtype and device."""
+        key = (ref.dtype, ref.device)
+        if key not in self._cache:
+            c = {name: torch.as_tensor(val, device=ref.device,
+                                       dtype=torch.long if val.dtype.kind == "i" else ref.dtype)
+                 for name, val in self._np.items()}
+            c["local"] = c["first"][:, None] + torch.arange(self.order, device=ref.device)
+            self._cache[key] = c
+        return self._cache[key]
+
+    def split(self, s: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``s (P,)`` -> ``(x0y0 (2,), α (n,), β (n,))``."""
+        n = self.num_coefs
+        return s[:2], s[2:2 + n], s[2 + n:]
+
+    def segment_index(self, t: Tensor) -> Tensor:
+        """The span of each parameter ``(N,)`` -> ``(N,)`` long (out of place, so that
+        ``torch.func`` transforms of :meth:`points` batch without a fallback)."""
+        return t.floor().long().clamp(0, self.num_segments - 1)
+
+    def locate(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """Span index ``(N,)`` long and local variable ``w = t − j (N,)`` in ``[0, 1]``."""
+        j = self.segment_index(t)
+        return j, t - j.to(t.dtype)
+
+    def knot_parameter(self, t: Tensor) -> Tensor:
+        """The preimage parameter ``u (N,)`` of curve parameters ``t (N,)``."""
+        c = self._c(t)
+        j, w = self.locate(t)
+        return c["left"][j] + c["width"][j] * w
+
+    def curve_parameter(self, u: Tensor) -> Tensor:
+        """Inverse of :meth:`knot_parameter`: ``u (N,)`` in the knot domain -> ``t (N,)``."""
+        c = self._c(u)
+        j = (torch.searchsorted(c["left"], u.contiguous(), right=True) - 1).clamp(0, self.num_segments - 1)
+        return j.to(u.dtype) + ((u - c["left"][j]) / c["width"][j]).clamp(0.0, 1.0)
+
+    def basis_matrix(self, t: Tensor, dtype: torch.dtype | None = None) -> Tensor:
+        """Collocation matrix ``(N, n)`` of the preimage B-splines ``N_i(u(t))``."""
+        ref = t if dtype is None else t.to(dtype)
+        c = self._c(ref)
+        j, w = self.locate(ref)
+        local = _poly_eval(c["basis"][j].transpose(1, 2), w)  # (N, k)
+        out = ref.new_zeros(t.shape[0], self.num_coefs)
+        return out.scatter_add(1, c["local"][j], local)
+
+    # ---------------------------------------------------------- span polynomials
+    def _preimage_polys(self, s: Tensor) -> tuple[Tensor, Tensor]:
+        """Local power coefficients of α and β on every span, ``(S, k)`` each."""
+        c = self._c(s)
+        _, alpha, beta = self.split(s)
+        a = torch.einsum("ja,jaq->jq", alpha[c["local"]], c["basis"])
+        b = torch.einsum("ja,jaq->jq", beta[c["local"]], c["basis"])
+        return a, b
+
+    def _curve_polys(self, s: Tensor) -> tuple[Tensor, Tensor]:
+        """``(curve (S, 2k, 2), hodograph (S, 2k − 1, 2))`` in ``w``; the hodograph is
+        ``dc/dw = h_j z²`` (= ∂x/∂t)."""
+        c = self._c(s)
+        a, b = self._preimage_polys(s)
+        conv = c["conv"]
+        aa = torch.einsum("jq,jr,qrp->jp", a, a, conv)
+        bb = torch.einsum("jq,jr,qrp->jp", b, b, conv)
+        ab = torch.einsum("jq,jr,qrp->jp", a, b, conv)
+        hodo = c["width"][:, None, None] * torch.stack([aa - bb, 2.0 * ab], dim=-1)
+        rise = _integrate(hodo, dim=1)
+        step = rise.sum(dim=1)
+        start = s[:2] + torch.cat([step.new_zeros(1, 2), step.cumsum(0)[:-1]], dim=0)
+        return torch.cat([start[:, None, :], rise[:, 1:]], dim=1), hodo
+
+    def _speed_polys(self, s: Tensor) -> Tensor:
+        """σ = α² + β² on every span, ``(S, 2k − 1)`` power coefficients in ``w``."""
+        conv = self._c(s)["conv"]
+        a, b = self._preimage_polys(s)
+        return torch.einsum("jq,jr,qrp->jp", a, a, conv) + torch.einsum("jq,jr,qrp->jp", b, b, conv)
+
+    # ------------------------------------------------------------- evaluation
+    def points(self, s: Tensor, t: Tensor) -> Tensor:
+        """Curve points: ``s (P,)``, ``t (N,)`` -> ``(N, 2)``."""
+        curve, _ = self._curve_polys(s)
+        j, w = self.locate(t)
+        return _poly_eval(curve[j], w)
+
+    def tangents(self, s: Tensor, t: Tensor) -> Tensor:
+        """``∂x/∂t = h_j z(u)²``: ``(N,)`` -> ``(N, 2)``."""
+        _, hodo = self._curve_polys(s)
+        j, w = self.locate(t)
+        return _poly_eval(hodo[j], w)
+
+    def preimage(self, s: Tensor, t: Tensor) -> Tensor:
+        """``(α(u), β(u))`` at ``t (N,)`` -> ``(N, 2)``."""
+        a, b = self._preimage_polys(s)
+        j, w = self.locate(t)
+        return _poly_eval(torch.stack([a, b], dim=-1)[j], w)
+
+    def speed(self, s: Tensor, t: Tensor) -> Tensor:
+        """Parametric speed σ(u) = α² + β² = |dc/du| at ``t (N,)`` -> ``(N,)``.
+        (``|∂x/∂t| = h_j σ``.)"""
+        j, w = self.locate(t)
+        return _poly_eval(self._speed_polys(s)[j], w)
+
+    def normals(self, s: Tensor, t: Tensor) -> Tensor:
+        """Unit normals ``(−2αβ, α² − β²) / (α² + β²)`` (tangent turned left): ``(N, 2)``."""
+        ab = self.preimage(s, t)
+        a, b = ab[:, 0], ab[:, 1]
+        sigma = (a * a + b * b).clamp(min=torch.finfo(s.dtype).tiny)
+        return torch.stack([-2.0 * a * b, a * a - b * b], dim=1) / sigma[:, None]
+
+    def offset(self, s: Tensor, d: float | Tensor, t: Tensor) -> Tensor:
+        """Exact offset points ``c + d n`` at signed distance ``d`` (scalar or ``(N,)``): ``(N, 2)``."""
+        d = torch.as_tensor(d, dtype=s.dtype, device=s.device)
+        return self.points(s, t) + d.reshape(-1, 1) * self.normals(s, t)
+
+    def arc_length(self, s: Tensor, t: Tensor) -> Tensor:
+        """Arc length from the start to ``t (N,)`` (a polynomial per span, eq. 27): ``(N,)``."""
+        c = self._c(s)
+        rise = c["width"][:, None] * _integrate(self._speed_polys(s), dim=1)
+        full = rise.sum(1)
+        before = torch.cat([full.new_zeros(1), full.cumsum(0)[:-1]])
+        j, w = self.locate(t)
+        return before[j] + _poly_eval(rise[j], w)
+
+    def length(self, s: Tensor) -> Tensor:
+        """Total arc length (eq. 27), a quadratic form in the coefficients: scalar."""
+        c = self._c(s)
+        sig = self._speed_polys(s)
+        inv = 1.0 / torch.arange(1, sig.shape[1] + 1, dtype=s.dtype, device=s.device)
+        return (c["width"] * (sig * inv).sum(1)).sum()
+
+    def _basis_moments(self, s: Tensor) -> Tensor:
+        """``2 h_j ∫_0^w N_a (α, β) dw`` as power coefficients in ``w``: ``(S, k, 2k, 2)``."""
+        c = self._c(s)
+        a, b = self._preimage_polys(s)
+        pre = torch.stack([a, b], dim=-1)
+        prod = torch.einsum("jaq,jrd,qrp->japd", c["basis"], pre, c["conv"])
+        return 2.0 * c["width"][:, None, None, None] * _integrate(prod, dim=2)
+
+    def length_gradient(self, s: Tensor) -> Tensor:
+        """∇L (eq. 28): ``∂L/∂α_i = 2 ∫ N_i α``, ``∂L/∂β_i = 2 ∫ N_i β``; ``(P,)``."""
+        c = self._c(s)
+        full = self._basis_moments(s).sum(2)  # (S, k, 2)
+        n = self.num_coefs
+        grad = s.new_zeros(2, n)
+        grad = grad.index_add(1, c["local"].reshape(-1), full.reshape(-1, 2).T)
+        return torch.cat([s.new_zeros(2), grad[0], grad[1]])
+
+    def jacobian(self, s: Tensor, t: Tensor) -> LocalJacobian:
+        """∂x/∂s (eq. 24) at fixed ``t (N,)``.
+
+        ``∂c/∂α_i = 2 ∫ N_i (α, β)``, ``∂c/∂β_i = 2 ∫ N_i (−β, α)`` (the same vector turned
+        left): every point depends on all coefficients whose support starts before it, so
+        the rows are dense: ``values (N, 2, P)``, ``index = arange(P)``.
+        """
+        c = self._c(s)
+        n, p = self.num_coefs, self.num_params
+        moments = self._basis_moments(s)  # (S, k, 2k, 2)
+        full = moments.sum(2)  # (S, k, 2)
+        nseg = self.num_segments
+        per_span = s.new_zeros(nseg, n, 2).scatter_add(
+            1, c["local"][:, :, None].expand(-1, -1, 2), full)
+        before = torch.cat([per_span.new_zeros(1, n, 2), per_span.cumsum(0)[:-1]], dim=0)
+        j, w = self.locate(t)
+        partial = _poly_eval(moments[j].transpose(1, 2), w)  # (N, k, 2)
+        d_alpha = before[j].scatter_add(1, c["local"][j][:, :, None].expand(-1, -1, 2), partial)
+        d_beta = torch.stack([-d_alpha[..., 1], d_alpha[..., 0]], dim=-1)
+        eye = torch.eye(2, dtype=s.dtype, device=s.device).expand(t.shape[0], 2, 2)
+        values = torch.cat([eye, d_alpha.transpose(1, 2), d_beta.transpose(1, 2)], dim=2)
+        index = torch.arange(p, device=s.device).expand(t.shape[0], p)
+        return LocalJacobian(values, index, p)
+
+    def bezier_control_points(self, s: Tensor) -> Tensor:
+        """Bézier control points of every span, ``(S, 2k, 2)`` (degree ``2k − 1``)."""
+        curve, _ = self._curve_polys(s)
+        return torch.einsum("ip,jpd->jid", self._c(s)["bern"], curve)
+
+    # -------------------------------------------------------------- foot points
+    @torch.no_grad()
+    def foot_points(self, s: Tensor, data: Tensor) -> Tensor:
+        """Global closest points ``t (M,)`` of ``data (M, 2)``.
+
+        On each candidate span the real roots of ``c'(w)·(c(w) − p)`` (degree 4k − 3) are
+        compared with the span ends (so the curve ends too).  A span is a candidate for a
+        point unless the bounding box of its Bézier control points (which contains the
+        span) is farther than some curve point already is: the pruning never discards the
+        span of the true closest point.
+        """
+        s = s.detach()
+        data = data.to(s.dtype)
+        curve, hodo = self._curve_polys(s)
+        c = self._c(s)
+        ctrl = torch.einsum("ip,jpd->jid", c["bern"], curve)
+        lo, hi = ctrl.amin(1), ctrl.amax(1)
+        half = torch.full((self.num_segments,), 0.5, dtype=s.dtype, device=s.device)
+        samples = torch.cat([curve[:, 0], _poly_eval(curve, half), ctrl[-1:, -1]], dim=0)
+        m = data.shape[0]
+        t = data.new_empty(m)
+        rows = max(1, _PAIR_CHUNK // max(1, self.num_segments))
+        for lo_i in range(0, m, rows):
+            t[lo_i:lo_i + rows] = self._foot_chunk(data[lo_i:lo_i + rows], curve, hodo, lo, hi, samples)
+        return t
+
+    def _foot_chunk(self, pts, curve, hodo, lo, hi, samples) -> Tensor:
+        m, nseg = pts.shape[0], self.num_segments
+        # Differences, not torch.cdist: its matrix-product shortcut can undershoot.
+        upper, nearest = (pts[:, None] - samples[None]).norm(dim=2).min(1)
+        gap = (lo[None] - pts[:, None]).clamp(min=0) + (pts[:, None] - hi[None]).clamp(min=0)
+        lower = gap.norm(dim=2)
+        # Rounding in the control points is relative to the coordinates' size.
+        size = samples.abs().max() + upper
+        candidate = lower <= (upper + 1e-12 * size + 1e-9 * upper)[:, None]
+        # The span of the nearest sample always competes, whatever the rounding.
+        candidate[torch.arange(m, device=pts.device), (nearest % nseg).clamp(max=nseg - 1)] = True
+        pi, sj = torch.nonzero(candidate, as_tuple=True)
+        rel = curve[sj].clone()
+        # Subtracting p from the constant term first keeps f accurate far from the origin.
+        rel[:, 0] -= pts[pi]
+        f = torch.einsum("qad,qbd,abp->qp", hodo[sj], rel, self._c(pts)["conv_f"])
+        roots = roots_in_unit_interval(f)
+        ends = roots.new_tensor([0.0, 1.0]).expand(roots.shape[0], 2)
+        w = torch.cat([roots, ends], dim=1)
+        gaps = torch.stack([horner(rel[:, :, d], w) for d in range(2)], dim=-1)
+        dist2 = (gaps * gaps).sum(-1)
+        best, arg = dist2.min(1)
+        wq = w.gather(1, arg[:, None])[:, 0]
+        wq, best = _polish_winner(f, rel, wq, best)
+        tq = sj.to(pts.dtype) + wq
+        inf = torch.full((m,), float("inf"), dtype=pts.dtype, device=pts.device)
+        winner = inf.scatter_reduce(0, pi, best, "amin")
+        tq = torch.where(best == winner[pi], tq, torch.full_like(tq, float("inf")))
+        return inf.scatter_reduce(0, pi, tq, "amin")
+
+    # -------------------------------------------------------------- refinement
+    def insert_knots(self, s: Tensor, knots: Sequence[float]) -> tuple["PHSplineFamily", Tensor]:
+        """Exact knot insertion (Boehm) in the preimage; ``x0, y0`` are unchanged because
+        the curve start is.  Returns ``(family, s)`` for the same curve."""
+        u = self._knots.copy()
+        _, alpha, beta = self.split(s.detach())
+        coefs = torch.stack([alpha, beta], dim=1).cpu().numpy().astype(np.float64)
+        for at in sorted(float(x) for x in knots):
+            u, coefs = insert_knot(u, self.order, coefs, at)
+        family = PHSplineFamily(self.order, u)
+        new = torch.as_tensor(coefs, dtype=s.dtype, device=s.device)
+        return family, torch.cat([s.detach()[:2], new[:, 0], new[:, 1]])
+
+    def refine(self, s: Tensor, segments: Sequence[int]) -> tuple["PHSplineFamily", Tensor]:
+        """Insert a knot at the middle of each given span; the curve is unchanged."""
+        chosen = sorted({int(j) for j in segments})
+        if chosen and (chosen[0] < 0 or chosen[-1] >= self.num_segments):
+            raise ValueError(f"segments must lie in [0, {self.num_segments}), got {list(segments)}")
+        left, width = self._np["left"], self._np["width"]
+        return self.insert_knots(s, [left[j] + 0.5 * width[j] for j in chosen])
+
+    def select_refinement(self, stats: SegmentStats, violating: Tensor) -> list[int]:
+        """Spans to split: the violating ones whose largest error is at least half the
+        worst, worst first (several at once, as the paper's Example 2 inserts 6 knots)."""
+        idx = torch.nonzero(violating).flatten()
+        if idx.numel() == 0:
+            return []
+        err = stats.error_max[idx]
+        order = torch.argsort(err, descending=True)
+        keep = err[order] >= 0.5 * err[order[0]]
+        return [int(j) for j in idx[order][keep]]
+
+    # -------------------------------------------------------------------- hooks
+    def parameter_scale(self, s: Tensor) -> Tensor:
+        """``L`` for ``x0, y0`` and ``√(L / U)`` for the coefficients (σ = α² + β² has units
+        of length per knot unit, ``U`` the knot domain's length), with ``L`` the curve
+        length: scaling the data by ``c`` scales every entry as the parameters scale."""
+        length = float(self.length(s.detach()))
+        if not (np.isfinite(length) and length > 0):
+            return torch.ones_like(s)
+        u0, u1 = self.knot_domain
+        coef = (length / (u1 - u0)) ** 0.5
+        out = torch.full_like(s, coef)
+        out[:2] = length
+        return out
+
+    def is_valid(self, s: Tensor) -> bool:
+        """Finite parameters and a curve of positive length."""
+        return bool(torch.isfinite(s).all()) and float(self.length(s.detach())) > 0

@@ -1,0 +1,109 @@
+"""``PHSpline``: a PH spline curve as an ``nn.Module`` (family + shape parameters)."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from evolution import as_points
+
+from ._family import PHSplineFamily
+
+__all__ = ["PHSpline"]
+
+
+class PHSpline(nn.Module):
+    """A planar PH spline: a :class:`PHSplineFamily` (order, knots) and its shape
+    parameters ``s = (x0, y0, α_0..α_{n-1}, β_0..β_{n-1})`` as the ``nn.Parameter`` ``s``.
+
+    Curve parameters ``t`` lie in :attr:`domain` ``= (0, S)``; span ``j`` is ``[j, j + 1]``.
+    Shapes: ``N`` parameters, ``K`` query points.
+    """
+
+    def __init__(self, family: PHSplineFamily, s: Tensor):
+        super().__init__()
+        if not isinstance(family, PHSplineFamily):
+            raise ValueError(f"family must be a PHSplineFamily, got {type(family).__name__}")
+        s = torch.as_tensor(s)
+        if s.shape != (family.num_params,):
+            raise ValueError(f"s must have shape ({family.num_params},), got {tuple(s.shape)}")
+        self.family = family
+        self.s = nn.Parameter(s.detach().clone())
+
+    # --------------------------------------------------------------- topology
+    @property
+    def domain(self) -> tuple[float, float]:
+        return self.family.domain
+
+    @property
+    def order(self) -> int:
+        return self.family.order
+
+    @property
+    def knots(self) -> tuple[float, ...]:
+        return self.family.knots
+
+    @property
+    def num_segments(self) -> int:
+        return self.family.num_segments
+
+    def extra_repr(self) -> str:
+        return f"order={self.order}, segments={self.num_segments}"
+
+    def _t(self, t) -> Tensor:
+        return torch.as_tensor(t, dtype=self.s.dtype, device=self.s.device).reshape(-1)
+
+    # ------------------------------------------------------------- evaluation
+    def forward(self, t) -> Tensor:
+        """Points ``(N, 2)`` at ``t (N,)``."""
+        return self.family.points(self.s, self._t(t))
+
+    def tangents(self, t) -> Tensor:
+        """``∂x/∂t`` ``(N, 2)``."""
+        return self.family.tangents(self.s, self._t(t))
+
+    def normals(self, t) -> Tensor:
+        """Unit normals ``(N, 2)`` (tangent turned left)."""
+        return self.family.normals(self.s, self._t(t))
+
+    def speed(self, t) -> Tensor:
+        """σ = α² + β² ``(N,)``, the speed with respect to the knot parameter ``u``."""
+        return self.family.speed(self.s, self._t(t))
+
+    def preimage(self, t) -> Tensor:
+        """``(α, β)`` ``(N, 2)``."""
+        return self.family.preimage(self.s, self._t(t))
+
+    def offset(self, d, t) -> Tensor:
+        """Exact offset points ``c(t) + d n(t)`` ``(N, 2)``; ``d`` scalar or ``(N,)``, signed
+        (positive to the left of the direction of travel)."""
+        return self.family.offset(self.s, d, self._t(t))
+
+    def length(self) -> Tensor:
+        """Total arc length (scalar), exact."""
+        return self.family.length(self.s)
+
+    def arc_length(self, t) -> Tensor:
+        """Arc length from the start to ``t``: ``(N,)``, exact."""
+        return self.family.arc_length(self.s, self._t(t))
+
+    def bezier_control_points(self) -> Tensor:
+        """Bézier control points of each span ``(S, 2k, 2)``; a PH cubic span (order 2) is
+        the cubic Bézier curve of its 4 points."""
+        return self.family.bezier_control_points(self.s)
+
+    def closest(self, q) -> tuple[Tensor, Tensor, Tensor]:
+        """Global closest points of ``q (K, 2)``: ``(t (K,), foot points (K, 2),
+        distances (K,))``.  The foot points carry gradients with respect to ``s`` (at
+        fixed ``t``)."""
+        q = as_points(q, dims=(2,), min_points=1, name="q").to(self.s)
+        t = self.family.foot_points(self.s.detach(), q)
+        foot = self.family.points(self.s, t)
+        return t, foot, (q - foot).norm(dim=1)
+
+    def refine(self, segments: Sequence[int]) -> "PHSpline":
+        """The same curve with a knot inserted at the middle of each given span."""
+        family, s = self.family.refine(self.s.detach(), segments)
+        return PHSpline(family, s)
