@@ -28,7 +28,7 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         criterion: str = "max", max_steps: int = 500, method: str = evolution.EXPLICIT,
         max_move=_AUTO, damping: float = 1e-6, refine: bool = True, stall: float = 1e-3,
         options: dict | None = None, solver: str = "auto", line_search: bool = False,
-        warn: bool = True) -> FitResult:
+        observer=None, warn: bool = True) -> FitResult:
     """Fit a G1 circular arc spline to ordered points by the evolution process.
 
     The initial curve interpolates data triples by primary arcs joined by biarcs
@@ -56,6 +56,9 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         stall: relative decrease of the mean error below which the curve is stable.
         options: torchdiffeq solver options (e.g. ``{"step_size": 0.5}``).
         solver: normal-equation solver, ``"auto"``, ``"dense"`` or ``"banded"``.
+        line_search: also halve steps that do not decrease the squared error.
+        observer: ``observer(record, family, s)`` after every state (see
+            :func:`evolution.evolve`); ``ArcSpline(family, s)`` is that state's curve.
         warn: warn when the tolerance is not met.
 
     Returns:
@@ -79,7 +82,8 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     field = GaussNewtonField(family, data, damping=damping, solver=solver)
     stopping = Stopping(tol=tol, criterion=criterion, stall=stall, max_steps=max_steps)
     result = evolution.fit(field, s, stopping=stopping, refine=refine, method=method,
-                           max_move=max_move, options=options, line_search=line_search)
+                           max_move=max_move, options=options, line_search=line_search,
+                           observer=observer)
     curve = ArcSpline(result.family, result.s)
     if warn and not result.converged:
         warnings.warn(f"arcsplines.fit: tolerance {tol:.3g} ({criterion}) not met "

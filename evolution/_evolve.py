@@ -137,7 +137,9 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
            window: float = 1.0, options: Optional[dict] = None, rtol: float = 1e-7,
            atol: float = 1e-9, schedule: Optional[Callable[[int], Optional[dict]]] = None,
            history: Optional[list] = None, tau: float = 0.0,
-           line_search: bool = False) -> EvolutionResult:
+           line_search: bool = False,
+           observer: Optional[Callable[[StepRecord, ShapeFamily, Tensor], None]] = None
+           ) -> EvolutionResult:
     """Evolve ``s: (P,)`` under ``field`` until the curve is stable, the tolerance is met,
     or the step budget is spent.
 
@@ -157,6 +159,8 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
         line_search: explicit method only: also halve a step that does not decrease the
             sum of squared orthogonal distances; when ten halvings find no decrease the
             curve counts as stable.  Off by default (the paper's method).
+        observer: called as ``observer(record, family, s)`` for every new state
+            (snapshots for figures, progress output).
         tau: evolution time of ``s``.
 
     Returns:
@@ -174,6 +178,8 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
     step = history[-1].step if history else 0
     if not history:
         history.append(_record(0, tau, ev, family, event="start"))
+        if observer is not None:
+            observer(history[-1], family, s)
     reason = "max_steps"
     while True:
         if stopping.met(family, ev.t, ev.distances):
@@ -215,6 +221,8 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
         step += 1
         tau += dtau
         history.append(_record(step, tau, ev, family, dtau, event))
+        if observer is not None:
+            observer(history[-1], family, s)
     return EvolutionResult(family, s, ev.t, ev.distances, history,
                            reason == "tolerance", reason, nfe)
 
@@ -307,6 +315,8 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
         ev = field.evaluate(s)
         nfe += 1
         history.append(_record(history[-1].step, tau, ev, family, event="refine"))
+        if evolve_options.get("observer") is not None:
+            evolve_options["observer"](history[-1], family, s)
     result.history = history
     result.nfe = nfe
     return result
