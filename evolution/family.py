@@ -19,7 +19,10 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["LocalJacobian", "ShapeFamily"]
+__all__ = ["LocalJacobian", "SegmentStats", "ShapeFamily"]
+
+#: Relative distance in parameter from a curve end within which a foot point is the end.
+END_SLACK = 1e-10
 
 
 @dataclass(frozen=True)
@@ -99,11 +102,16 @@ class ShapeFamily(abc.ABC):
         return t.floor().long().clamp(0, self.num_segments - 1)
 
     def end_mask(self, t: Tensor) -> Tensor:
-        """Which parameters ``(N,)`` are curve ends (eq. 15 treats them fully)."""
+        """Which parameters ``(N,)`` are curve ends (eq. 15 treats them fully).
+
+        A foot point within rounding of an end counts as the end: a data point on the end
+        itself (the initial curves interpolate the first and last points) must not flip
+        between pinning the end and leaving it free with the last bit of ``t``."""
         if self.closed:
             return torch.zeros_like(t, dtype=torch.bool)
         t0, t1 = self.domain
-        return (t <= t0) | (t >= t1)
+        slack = END_SLACK * (t1 - t0)
+        return (t <= t0 + slack) | (t >= t1 - slack)
 
     def parameter_scale(self, s: Tensor) -> Tensor:
         """A natural size for each parameter ``(P,)``, so that Tikhonov damping does not
