@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
-from torch import Tensor, nn
+from torch import Tensor
+
+from evolution.curve import Curve
 
 from . import _geometry as geo
 from ._family import ArcSplineFamily
@@ -13,11 +13,11 @@ from ._family import ArcSplineFamily
 __all__ = ["ArcSpline"]
 
 
-class ArcSpline(nn.Module):
+class ArcSpline(Curve):
     """A G1 circular arc spline; its shape parameters are the ``nn.Parameter`` ``s``.
 
     ``forward`` is differentiable in ``s`` (gradient-based optimisers can act on it);
-    every other method is exact geometry of the current parameters.
+    the other methods are exact geometry of the current parameters.
 
     Args:
         family: the topology (:class:`ArcSplineFamily`).
@@ -25,52 +25,15 @@ class ArcSpline(nn.Module):
     """
 
     def __init__(self, family: ArcSplineFamily, s: Tensor):
-        super().__init__()
-        if s.shape != (family.num_params,):
-            raise ValueError(f"s must have shape ({family.num_params},), got {tuple(s.shape)}")
-        self.family = family
-        self.s = nn.Parameter(s.detach().clone())
-
-    @property
-    def domain(self) -> tuple[float, float]:
-        """``(0, S)``; segment ``j`` covers ``[j, j + 1]``."""
-        return self.family.domain
-
-    @property
-    def dim(self) -> int:
-        return self.family.dim
-
-    @property
-    def closed(self) -> bool:
-        return self.family.closed
-
-    @property
-    def num_segments(self) -> int:
-        return self.family.num_segments
-
-    def forward(self, t: Tensor) -> Tensor:
-        """Points ``(N, d)`` at parameters ``t: (N,)`` within :attr:`domain`."""
-        return self.family.points(self.s, torch.as_tensor(t, dtype=self.s.dtype, device=self.s.device))
+        if not isinstance(family, ArcSplineFamily):
+            raise ValueError(f"family must be an ArcSplineFamily, got {type(family).__name__}")
+        super().__init__(family, s)
 
     @torch.no_grad()
-    def tangent(self, t: Tensor) -> Tensor:
+    def tangent(self, t) -> Tensor:
         """Unit tangents ``(N, d)`` at ``t: (N,)``."""
-        d = self.family.tangents(self.s, torch.as_tensor(t, dtype=self.s.dtype, device=self.s.device))
+        d = self.tangents(t)
         return d / d.norm(dim=1, keepdim=True)
-
-    @torch.no_grad()
-    def closest(self, q) -> tuple[Tensor, Tensor, Tensor]:
-        """Global closest points to queries ``q: (K, d)``.
-
-        Returns:
-            ``t (K,)``, foot points ``(K, d)``, distances ``(K,)``.
-        """
-        q = torch.as_tensor(q, dtype=self.s.dtype, device=self.s.device)
-        if q.ndim != 2 or q.shape[1] != self.dim:
-            raise ValueError(f"q must have shape (K, {self.dim}), got {tuple(q.shape)}")
-        t = self.family.foot_points(self.s, q)
-        feet = self.family.points(self.s, t)
-        return t, feet, (q - feet).norm(dim=1)
 
     @torch.no_grad()
     def _circles(self):

@@ -12,11 +12,12 @@ The engine knows only the :class:`ShapeFamily` interface.  Its pieces:
 from ._evolve import EXPLICIT, EvolutionResult, FitResult, StepRecord, Stopping, evolve, fit, solver_names
 from ._field import FieldEvaluation, GaussNewtonField, Regularizer
 from ._data import as_points, extent
+from .curve import Curve
 from ._normal import solve_normal_equations
 from .family import LocalJacobian, SegmentStats, ShapeFamily
 
 __all__ = [
-    "EXPLICIT", "as_points", "extent", "EvolutionResult", "FitResult", "FieldEvaluation", "GaussNewtonField", "LocalJacobian",
+    "EXPLICIT", "Curve", "as_points", "extent", "EvolutionResult", "FitResult", "FieldEvaluation", "GaussNewtonField", "LocalJacobian",
     "Regularizer", "SegmentStats", "ShapeFamily", "StepRecord", "Stopping", "evolve", "fit",
     "solve_normal_equations", "solver_names",
 ]

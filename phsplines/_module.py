@@ -4,17 +4,16 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import torch
-from torch import Tensor, nn
+from torch import Tensor
 
-from evolution import as_points
+from evolution.curve import Curve
 
 from ._family import PHSplineFamily
 
 __all__ = ["PHSpline"]
 
 
-class PHSpline(nn.Module):
+class PHSpline(Curve):
     """A planar PH spline: a :class:`PHSplineFamily` (order, knots) and its shape
     parameters ``s = (x0, y0, α_0..α_{n-1}, β_0..β_{n-1})`` as the ``nn.Parameter`` ``s``.
 
@@ -23,20 +22,11 @@ class PHSpline(nn.Module):
     """
 
     def __init__(self, family: PHSplineFamily, s: Tensor):
-        super().__init__()
         if not isinstance(family, PHSplineFamily):
             raise ValueError(f"family must be a PHSplineFamily, got {type(family).__name__}")
-        s = torch.as_tensor(s)
-        if s.shape != (family.num_params,):
-            raise ValueError(f"s must have shape ({family.num_params},), got {tuple(s.shape)}")
-        self.family = family
-        self.s = nn.Parameter(s.detach().clone())
+        super().__init__(family, s)
 
     # --------------------------------------------------------------- topology
-    @property
-    def domain(self) -> tuple[float, float]:
-        return self.family.domain
-
     @property
     def order(self) -> int:
         return self.family.order
@@ -45,25 +35,10 @@ class PHSpline(nn.Module):
     def knots(self) -> tuple[float, ...]:
         return self.family.knots
 
-    @property
-    def num_segments(self) -> int:
-        return self.family.num_segments
-
     def extra_repr(self) -> str:
         return f"order={self.order}, segments={self.num_segments}"
 
-    def _t(self, t) -> Tensor:
-        return torch.as_tensor(t, dtype=self.s.dtype, device=self.s.device).reshape(-1)
-
     # ------------------------------------------------------------- evaluation
-    def forward(self, t) -> Tensor:
-        """Points ``(N, 2)`` at ``t (N,)``."""
-        return self.family.points(self.s, self._t(t))
-
-    def tangents(self, t) -> Tensor:
-        """``∂x/∂t`` ``(N, 2)``."""
-        return self.family.tangents(self.s, self._t(t))
-
     def normals(self, t) -> Tensor:
         """Unit normals ``(N, 2)`` (tangent turned left)."""
         return self.family.normals(self.s, self._t(t))
@@ -93,15 +68,6 @@ class PHSpline(nn.Module):
         """Bézier control points of each span ``(S, 2k, 2)``; a PH cubic span (order 2) is
         the cubic Bézier curve of its 4 points."""
         return self.family.bezier_control_points(self.s)
-
-    def closest(self, q) -> tuple[Tensor, Tensor, Tensor]:
-        """Global closest points of ``q (K, 2)``: ``(t (K,), foot points (K, 2),
-        distances (K,))``.  The foot points carry gradients with respect to ``s`` (at
-        fixed ``t``)."""
-        q = as_points(q, dims=(2,), min_points=1, name="q").to(self.s)
-        t = self.family.foot_points(self.s.detach(), q)
-        foot = self.family.points(self.s, t)
-        return t, foot, (q - foot).norm(dim=1)
 
     def refine(self, segments: Sequence[int]) -> "PHSpline":
         """The same curve with a knot inserted at the middle of each given span."""
