@@ -28,6 +28,9 @@ from . import _geometry as geo
 
 __all__ = ["ArcSplineFamily", "SegmentControls"]
 
+#: (points × segments) pairs bounded at once in the foot-point search: bounds memory.
+_PAIR_BUDGET = 1 << 22
+
 
 @dataclass(frozen=True)
 class SegmentControls:
@@ -198,18 +201,46 @@ class ArcSplineFamily(ShapeFamily):
         values = ((b0 / total)[:, None, None] * g[:, :d] + (b1 / total)[:, None, None] * g[:, d:2 * d]
                   + (b2 / total)[:, None, None] * g[:, 2 * d:3 * d]
                   + (2 * u * (1 - u) / total)[:, None, None] * (c - y)[:, :, None] * g[:, 3 * d:3 * d + 1])
-        return LocalJacobian(values, index[seg], self.num_params)
+        return LocalJacobian(values, index[seg], self.num_params, group=seg, group_index=index)
 
     # --------------------------------------------------------- foot points
-    def foot_points(self, s: Tensor, data: Tensor) -> Tensor:
-        """Closed-form closest points on every segment (Section 3.3), the global minimum
-        over all segments; curve ends are the clamped ends of the end segments."""
+    def foot_points(self, s: Tensor, data: Tensor, exhaustive: bool = False) -> Tensor:
+        """Closed-form closest points (Section 3.3): the global minimum over all
+        segments; curve ends are the clamped ends of the end segments.
+
+        Segments are pruned exactly: a segment is tested only where a lower bound of its
+        distance (from a ball holding it) does not exceed an upper bound of the point's
+        distance to the curve (its distance to the segments' ends and middles).
+        ``exhaustive=True`` tests every segment (the paper's Remark 3; the reference).
+        """
         ctl = self.controls(s)
-        q = data[:, None, :]
-        u = geo.closest_parameter(q, ctl.a, ctl.c, ctl.b, ctl.w)                # (M, S)
-        y = geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w, u)                         # (M, S, d)
-        best = ((y - q) ** 2).sum(-1).argmin(1)
-        return best.to(data.dtype) + u.gather(1, best[:, None])[:, 0]
+        if exhaustive:
+            q = data[:, None, :]
+            u = geo.closest_parameter(q, ctl.a, ctl.c, ctl.b, ctl.w)            # (M, S)
+            y = geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w, u)                     # (M, S, d)
+            best = ((y - q) ** 2).sum(-1).argmin(1)
+            return best.to(data.dtype) + u.gather(1, best[:, None])[:, 0]
+        centre, radius = geo.bounding_balls(ctl.a, ctl.c, ctl.b, ctl.w)
+        probes = torch.cat([ctl.a, ctl.b[-1:], geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w,
+                                                            ctl.w.new_full(ctl.w.shape, 0.5))])
+        out = data.new_empty(data.shape[0])
+        rows = max(1, _PAIR_BUDGET // max(1, self.num_segments))
+        for lo in range(0, data.shape[0], rows):
+            q = data[lo:lo + rows]
+            upper = torch.cdist(q, probes).min(1).values
+            lower = torch.cdist(q, centre) - radius
+            point, seg = torch.nonzero(lower <= upper[:, None] * (1 + 1e-9), as_tuple=True)
+            u = geo.closest_parameter(q[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
+            gap = geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u) - q[point]
+            d2 = (gap * gap).sum(-1)
+            nearest = d2.new_full((q.shape[0],), torch.inf).scatter_reduce(0, point, d2, "amin")
+            order = torch.arange(point.shape[0], device=point.device)
+            # The first candidate at the minimum: the lowest segment, as argmin would pick.
+            first = torch.where(d2 <= nearest[point], order, point.shape[0])
+            pick = torch.full_like(nearest, point.shape[0], dtype=torch.long).scatter_reduce(
+                0, point, first, "amin")
+            out[lo:lo + rows] = seg[pick].to(data.dtype) + u[pick]
+        return out
 
     # ---------------------------------------------------------------- hooks
     def parameter_scale(self, s: Tensor) -> Tensor:

@@ -202,6 +202,23 @@ def arc_frame(a: Tensor, c: Tensor, b: Tensor, w: Tensor):
     return mid, ex, ey, half, sin_phi
 
 
+def bounding_balls(a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+    """Balls ``(centre (..., d), radius (...))`` holding each arc.
+
+    An arc shorter than a semicircle lies in its control triangle, hence in the ball
+    about the chord's midpoint through the farthest vertex; a longer one lies in its
+    circle's disc.
+    """
+    mid, ex, ey, half, sin_phi = arc_frame(a, c, b, w)
+    short_radius = torch.maximum(half, (c - mid).norm(dim=-1))
+    circle = half / sin_phi.clamp(min=_TINY)
+    long_centre = mid - ey * (circle * w)[..., None]
+    is_long = w <= 0
+    centre = torch.where(is_long[..., None], long_centre, mid)
+    radius = torch.where(is_long, circle, short_radius)
+    return centre, radius * (1 + 1e-12)
+
+
 def closest_parameter(q: Tensor, a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> Tensor:
     """Local parameter ``u ∈ [0, 1]`` of the point of each arc closest to ``q``.
 

@@ -9,7 +9,7 @@ import torch
 from torch import Tensor, nn
 
 from ._normal import solve_normal_equations
-from .family import LocalJacobian, ShapeFamily
+from .family import ShapeFamily
 
 __all__ = ["FieldEvaluation", "GaussNewtonField", "Regularizer"]
 
@@ -107,7 +107,7 @@ class GaussNewtonField(nn.Module):
         jac = family.jacobian(s, t)
         normal_jac = jac.values - unit[:, :, None] * torch.einsum("md,mdb->mb", unit, jac.values)[:, None, :]
         normal_res = residuals - unit * (unit * residuals).sum(1, keepdim=True)
-        rows = LocalJacobian(weight[:, None, None] * normal_jac, jac.index, jac.num_params)
+        rows = jac.with_values(weight[:, None, None] * normal_jac)
         extra = [reg(family, s) for reg in self.regularizers]
         sdot = solve_normal_equations(rows, weight[:, None] * normal_res, damping=self.damping,
                                       scale=family.parameter_scale(s), extra=extra,

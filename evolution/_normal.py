@@ -31,13 +31,21 @@ MIN_DAMPING = 1e-10
 
 
 def _local_products(rows: LocalJacobian, rhs: Tensor):
-    """Yield ``(index (m, B), A_iᵀA_i (m, B, B), A_iᵀr_i (m, B))`` chunk by chunk."""
+    """Yield ``(index (m, B), A_iᵀA_i (m, B, B), A_iᵀr_i (m, B))`` chunk by chunk; rows
+    of one group are summed first, so fewer entries reach the scatter."""
     m = rows.values.shape[0]
     for lo in range(0, m, _CHUNK):
         v = rows.values[lo:lo + _CHUNK]
-        yield (rows.index[lo:lo + _CHUNK],
-               torch.einsum("mdb,mdc->mbc", v, v),
-               torch.einsum("mdb,md->mb", v, rhs[lo:lo + _CHUNK]))
+        hl = torch.einsum("mdb,mdc->mbc", v, v)
+        gl = torch.einsum("mdb,md->mb", v, rhs[lo:lo + _CHUNK])
+        if rows.group is None:
+            yield rows.index[lo:lo + _CHUNK], hl, gl
+        else:
+            group = rows.group[lo:lo + _CHUNK]
+            count = rows.group_index.shape[0]
+            yield (rows.group_index,
+                   hl.new_zeros(count, *hl.shape[1:]).index_add_(0, group, hl),
+                   gl.new_zeros(count, gl.shape[1]).index_add_(0, group, gl))
 
 
 def _assemble_dense(rows: LocalJacobian, rhs: Tensor) -> tuple[Tensor, Tensor]:
@@ -60,12 +68,12 @@ def _assemble_dense(rows: LocalJacobian, rhs: Tensor) -> tuple[Tensor, Tensor]:
 def _assemble_banded(rows: LocalJacobian, rhs: Tensor, position: Tensor):
     """Upper band storage ``ab[w + i − j, j] = H[i, j]`` (i ≤ j) in the banded order."""
     p = rows.num_params
-    pos = position[rows.index]
+    pos = position[rows.index if rows.group_index is None else rows.group_index]
     width = int((pos.max(1).values - pos.min(1).values).max()) if pos.numel() else 0
     ab = rows.values.new_zeros((width + 1) * p)
     g = rows.values.new_zeros(p)
-    for lo, (idx, hl, gl) in zip(range(0, pos.shape[0], _CHUNK), _local_products(rows, rhs)):
-        pi = pos[lo:lo + _CHUNK]
+    for idx, hl, gl in _local_products(rows, rhs):
+        pi = position[idx]
         i, j = pi[:, :, None], pi[:, None, :]
         upper = (i <= j).expand_as(hl)
         flat = ((width + i - j) * p + j).expand_as(hl)
@@ -102,7 +110,7 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
     """
     p = rows.num_params
     damping = max(float(damping), MIN_DAMPING)
-    scaled = LocalJacobian(rows.values * scale[rows.index][:, None, :], rows.index, p)
+    scaled = rows.with_values(rows.values * scale[rows.index][:, None, :])
     if method == "auto":
         method = "banded" if (band_order is not None and p > 256 and not extra) else "dense"
     if method == "banded":

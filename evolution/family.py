@@ -36,11 +36,21 @@ class LocalJacobian:
         values: ``(M, d, B)`` partial derivatives.
         index: ``(M, B)`` long, the parameter each column of ``values`` belongs to.
         num_params: ``P``.
+        group: optional ``(M,)`` long: rows of one group share their ``index`` row,
+            ``group_index[group[i]] == index[i]`` (the segment of a curve point), so the
+            normal matrix can be summed per group before it is scattered.
+        group_index: ``(G, B)`` long, with ``group``.
     """
 
     values: Tensor
     index: Tensor
     num_params: int
+    group: Tensor | None = None
+    group_index: Tensor | None = None
+
+    def with_values(self, values: Tensor) -> "LocalJacobian":
+        """The same structure with other values ``(M, d', B)``."""
+        return LocalJacobian(values, self.index, self.num_params, self.group, self.group_index)
 
     def dense(self) -> Tensor:
         """The dense Jacobian, ``(M, d, P)``."""

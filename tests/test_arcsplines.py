@@ -394,3 +394,14 @@ def test_bad_settings_are_named():
         fit(data, primary_arcs=20)
     with pytest.raises(ValueError, match="unknown method"):
         fit(data, method="leapfrog")
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_pruned_foot_points_equal_the_exhaustive_search(case):
+    g = torch.Generator().manual_seed(9)
+    lo, hi = case.family.domain
+    base = case.family.points(case.s, lo + (hi - lo) * torch.rand(3000, generator=g, dtype=F64))
+    q = base + 0.5 * torch.randn(base.shape, generator=g, dtype=F64)
+    fast = case.family.foot_points(case.s, q)
+    reference = case.family.foot_points(case.s, q, exhaustive=True)
+    torch.testing.assert_close(fast, reference, rtol=0, atol=0)
