@@ -9,7 +9,7 @@ from typing import Callable, Optional, Union
 import torch
 from torch import Tensor
 
-from evolution import EXPLICIT, FitResult, GaussNewtonField, SegmentStats, Stopping, as_points
+from evolution import EXPLICIT, FitResult, GaussNewtonField, SegmentStats, Stopping, as_points, extent
 from evolution import fit as evolution_fit
 
 from ._family import PHSplineFamily
@@ -223,7 +223,7 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
             stable curve without refinement.
         initial: ``"tangent"`` (default, :func:`initial_tangent`; knots are first inserted
             where that linear fit misses the data by more than ``max(tol, 2 % of the
-            bounding-box diagonal)`` when refinement is on, so that the evolution starts from the right shape),
+            extent)`` when refinement is on, so that the evolution starts from the right shape),
             ``"line"`` (the paper's, :func:`initial_line`) or a :class:`PHSpline`.
         length: ``L_e`` of the length term (29) with weight ``length_weight`` (``None``: off).
         tikhonov: ``ω_R`` of ``|ṡ|²`` in raw parameters (0: off).
@@ -233,7 +233,7 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
         damping: the engine's relative Tikhonov λ (unit-free, tiny by default: it only
             keeps the normal equations solvable where the data leave directions free).
         max_move: the largest motion of a curve point per step (footnote 6); ``"auto"``:
-            5 % of the data's bounding-box diagonal; ``None``: full Gauss–Newton steps.
+            5 % of the data's extent (:func:`evolution.extent`); ``None``: full Gauss–Newton steps.
         method: ``"explicit"`` or a torchdiffeq solver name.
         criterion: ``"max"`` or ``"mean_per_segment"`` (the paper's average error).
         max_steps, stall: step budget and stability threshold (see :class:`evolution.Stopping`).
@@ -247,12 +247,12 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
     """
     started = time.perf_counter()
     data = as_points(points, dims=(2,), min_points=3)
-    diagonal = float((data.amax(0) - data.amin(0)).norm())
+    size = extent(data)  # rotation invariant, unlike the bounding box
     if isinstance(initial, PHSpline):
         curve0 = initial
     elif initial == "tangent":
         family = PHSplineFamily(order, knots, segments=segments)
-        coarse = max(tol, 0.02 * diagonal) if (refine and tol is not None) else float("inf")
+        coarse = max(tol, 0.02 * size) if (refine and tol is not None) else float("inf")
         curve0 = _refined_tangent(data, family, coarse)
     elif initial == "line":
         curve0 = initial_line(data, segments=segments, order=order, knots=knots)
@@ -260,7 +260,7 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
         raise ValueError(f"initial must be 'tangent', 'line' or a PHSpline, got {initial!r}")
     family, s = curve0.family, curve0.s.detach().to(data)
     if max_move == "auto":
-        max_move = 0.05 * diagonal
+        max_move = 0.05 * size
     regs = []
     if pin_ends:
         regs.append(endpoint_regularizer(data[0], data[-1], pin_ends))
