@@ -223,13 +223,21 @@ class ArcSplineFamily(ShapeFamily):
         centre, radius = geo.bounding_balls(ctl.a, ctl.c, ctl.b, ctl.w)
         probes = torch.cat([ctl.a, ctl.b[-1:], geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w,
                                                             ctl.w.new_full(ctl.w.shape, 0.5))])
+        n = self.num_segments
+        owner = torch.cat([torch.arange(n), torch.tensor([n - 1]), torch.arange(n)]).to(data.device)
+        # Rounding in the bounds must never prune the true segment: a relative slack, and an
+        # absolute one for coordinates far from the origin.
+        eps = torch.finfo(data.dtype).eps
+        floor = 1e3 * eps * float(torch.cat([data.abs().max().reshape(1), centre.abs().max().reshape(1)]).max())
         out = data.new_empty(data.shape[0])
-        rows = max(1, _PAIR_BUDGET // max(1, self.num_segments))
+        rows = max(1, _PAIR_BUDGET // max(1, n))
         for lo in range(0, data.shape[0], rows):
             q = data[lo:lo + rows]
-            upper = torch.cdist(q, probes).min(1).values
-            lower = torch.cdist(q, centre) - radius
-            point, seg = torch.nonzero(lower <= upper[:, None] * (1 + 1e-9), as_tuple=True)
+            upper, nearest_probe = _cdist(q, probes).min(1)
+            lower = _cdist(q, centre) - radius
+            keep = lower <= upper[:, None] + 1e3 * eps * (upper[:, None] + radius) + floor
+            keep[torch.arange(q.shape[0], device=q.device), owner[nearest_probe]] = True
+            point, seg = torch.nonzero(keep, as_tuple=True)
             u = geo.closest_parameter(q[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
             gap = geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u) - q[point]
             d2 = (gap * gap).sum(-1)
@@ -314,6 +322,11 @@ class ArcSplineFamily(ShapeFamily):
             counts[worst] += missing
         arcs = _split_all(ctl, counts)
         return arcs_to_spline(*arcs, closed=self.closed, like=self.frames)
+
+
+def _cdist(x: Tensor, y: Tensor) -> Tensor:
+    """Exact pairwise distances (the matrix-product shortcut loses digits)."""
+    return torch.cdist(x, y, compute_mode="donot_use_mm_for_euclid_dist")
 
 
 def _batched_jacobian(fn, theta: Tensor, *args: Tensor) -> Tensor:

@@ -405,3 +405,15 @@ def test_pruned_foot_points_equal_the_exhaustive_search(case):
     fast = case.family.foot_points(case.s, q)
     reference = case.family.foot_points(case.s, q, exhaustive=True)
     torch.testing.assert_close(fast, reference, rtol=0, atol=0)
+
+
+def test_float32_and_far_from_origin_data():
+    th = torch.linspace(0, 3, 50)
+    data = torch.stack([torch.cos(th), torch.sin(th), 0.1 * th], 1)
+    r32 = fit(data, tol=1e-3)
+    assert r32.converged and r32.curve.s.dtype == torch.float32
+    assert r32.max_error <= 1e-3
+    far = fit(data.double() + 1e6, tol=1e-4)
+    near = fit(data.double(), tol=1e-4)
+    assert far.converged and far.curve.num_segments == near.curve.num_segments
+    assert far.max_error <= 1e-4
