@@ -20,7 +20,6 @@ from typing import Sequence
 
 import torch
 from torch import Tensor
-import torch.autograd.forward_ad as fwAD
 
 from evolution import LocalJacobian, ShapeFamily
 
@@ -330,19 +329,21 @@ def _cdist(x: Tensor, y: Tensor) -> Tensor:
 
 
 def _batched_jacobian(fn, theta: Tensor, *args: Tensor) -> Tensor:
-    """``∂fn/∂θ`` for a batch ``θ: (n, p)`` -> ``(n, out, p)``, by forward-mode AD with
-    all ``p`` tangents at once (each row repeated ``p`` times): plain batched tensor
-    operations, much cheaper than ``vmap(jacfwd(...))`` for these small functions."""
-    n, p = theta.shape
-    primal = theta.repeat_interleave(p, 0)
-    tangent = torch.eye(p, dtype=theta.dtype, device=theta.device).repeat(n, 1)
-    repeated = [a.repeat_interleave(p, 0) for a in args]
-    with fwAD.dual_level():
-        out = fn(fwAD.make_dual(primal, tangent), *repeated)
-        jac = fwAD.unpack_dual(out).tangent
-    if jac is None:  # the output does not depend on θ
-        jac = torch.zeros_like(out)
-    return jac.reshape(n, p, -1).transpose(1, 2)
+    """``∂fn/∂θ`` for a batch ``θ: (n, p)`` of independent rows -> ``(n, out, p)``.
+
+    Row ``i`` of the output depends on row ``i`` of ``θ`` alone, so one batched backward
+    pass per output component gives every row's Jacobian at once.  (Forward-mode AD was
+    about 30 times slower here: in this torch, a dual tensor times a plain one takes a
+    slow decomposition path.)"""
+    with torch.enable_grad():
+        leaf = theta.detach().requires_grad_(True)
+        out = fn(leaf, *args)
+        if not out.requires_grad:  # the output does not depend on θ
+            return out.new_zeros(*out.shape, theta.shape[1])
+        basis = torch.eye(out.shape[1], dtype=out.dtype, device=out.device)
+        (grad,) = torch.autograd.grad(out, leaf, grad_outputs=basis[:, None, :].expand(-1, *out.shape),
+                                      is_grads_batched=True)
+    return grad.transpose(0, 1)
 
 
 def _split_all(ctl: SegmentControls, counts: Tensor):

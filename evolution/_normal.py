@@ -24,10 +24,12 @@ __all__ = ["solve_normal_equations"]
 
 _CHUNK = 1 << 15  # rows per assembly chunk: bounds the (m, B, B) temporaries
 
-#: Damping never goes below this: directions the data do not see at all (the free end
-#: of an open curve that no foot point reaches, say) then get no velocity, which is the
-#: minimum-norm Gauss–Newton step, instead of one amplified from rounding errors.
+#: The banded (Cholesky) path never damps less than this: directions the data do not
+#: see at all (the free end of an open curve that no foot point reaches, say) then get
+#: no velocity instead of one amplified from rounding errors.  The dense path needs no
+#: floor: it drops such directions (eigenvalues below PINV_RCOND of the largest).
 MIN_DAMPING = 1e-10
+PINV_RCOND = 1e-13
 
 
 def _local_products(rows: LocalJacobian, rhs: Tensor):
@@ -82,11 +84,18 @@ def _assemble_banded(rows: LocalJacobian, rhs: Tensor, position: Tensor):
     return ab.view(width + 1, p), g, width
 
 
-def _solve_dense(h: Tensor, g: Tensor) -> Tensor:
-    chol, info = torch.linalg.cholesky_ex(h)
-    if int(info) == 0:
-        return torch.cholesky_solve(g[:, None], chol)[:, 0]
-    return torch.linalg.lstsq(h, g[:, None]).solution[:, 0]
+def _solve_dense(h: Tensor, g: Tensor, damping: float) -> Tensor:
+    """``(H + λμI)⁻¹ g`` by Cholesky; without damping the minimum-norm solution
+    (pseudo-inverse), so that an undamped step is exactly the Gauss–Newton step."""
+    if damping > 0:
+        mu = h.diagonal().mean().clamp(min=torch.finfo(h.dtype).tiny)
+        chol, info = torch.linalg.cholesky_ex(h + damping * mu * torch.eye(h.shape[0], dtype=h.dtype, device=h.device))
+        if int(info) == 0:
+            return torch.cholesky_solve(g[:, None], chol)[:, 0]
+    values, vectors = torch.linalg.eigh(h)
+    keep = values > PINV_RCOND * values.abs().max().clamp(min=torch.finfo(h.dtype).tiny)
+    inverse = torch.where(keep, 1.0 / torch.where(keep, values, torch.ones_like(values)), torch.zeros_like(values))
+    return vectors @ (inverse * (vectors.T @ g))
 
 
 def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
@@ -98,7 +107,8 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
         rows: local rows ``A_i`` with ``M`` rows of size ``d``.
         rhs: ``(M, d)`` right-hand sides ``r_i``.
         damping: λ ≥ 0, relative to the mean diagonal of the scaled normal matrix
-            (at least :data:`MIN_DAMPING`).
+            (the banded path uses at least :data:`MIN_DAMPING`; the dense path solves an
+            undamped system by its pseudo-inverse).
         scale: ``(P,)`` parameter scales ``S``.
         extra: dense regulariser rows ``(C (R, P), c (R,), weight)``.
         band_order: a permutation ``(P,)`` in which the normal matrix is banded, or None.
@@ -109,7 +119,9 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
         ṡ: ``(P,)``.
     """
     p = rows.num_params
-    damping = max(float(damping), MIN_DAMPING)
+    damping = float(damping)
+    if damping < 0:
+        raise ValueError(f"damping must be non-negative, got {damping}")
     scaled = rows.with_values(rows.values * scale[rows.index][:, None, :])
     if method == "auto":
         method = "banded" if (band_order is not None and p > 256 and not extra) else "dense"
@@ -120,7 +132,7 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
         position[band_order] = torch.arange(p, device=band_order.device)
         ab, g, width = _assemble_banded(scaled, rhs, position)
         mu = ab[width].mean().clamp(min=torch.finfo(ab.dtype).tiny)
-        ab[width] += damping * mu
+        ab[width] += max(damping, MIN_DAMPING) * mu
         try:
             import scipy.linalg
             z = scipy.linalg.solveh_banded(ab.detach().cpu().numpy(), g.detach().cpu().numpy(),
@@ -134,6 +146,4 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
         cs = c * scale
         h = h + weight * cs.T @ cs
         g = g + weight * cs.T @ rhs_c
-    mu = h.diagonal().mean().clamp(min=torch.finfo(h.dtype).tiny)
-    h.diagonal().add_(damping * mu)
-    return scale * _solve_dense(h, g)
+    return scale * _solve_dense(h, g, damping)

@@ -336,8 +336,7 @@ def test_euler_step_one_is_a_gauss_newton_step():
     rows = (proj @ jac).reshape(-1, start.shape[0])
     rhs = (proj @ ev.residuals[:, :, None]).reshape(-1)
     step = torch.linalg.lstsq(rows, rhs, driver="gelsd").solution
-    # Equal up to the floor damping (MIN_DAMPING) in the nearly free directions.
-    torch.testing.assert_close(rows @ ev.sdot, rows @ step, rtol=0, atol=1e-7)
+    torch.testing.assert_close(rows @ ev.sdot, rows @ step, rtol=0, atol=1e-11)
 
 
 def test_refinement_events_and_arc_counts_in_history():
