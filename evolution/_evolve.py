@@ -149,9 +149,10 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
             name of any torchdiffeq solver (``"euler"``, ``"rk4"``, ``"dopri5"``, ...), in
             which case one step is one window of length ``window`` in τ, solved by
             ``torchdiffeq.odeint`` with ``options``, ``rtol`` and ``atol``.
-        max_move: D, the largest distance a foot point may travel in one explicit step;
-            a step whose actual motion exceeds 2D, or that leaves the family's valid
-            states, is halved (event ``"backtrack"``).
+        max_move: D, the largest distance a foot point (and each of the family's
+            :meth:`~ShapeFamily.probe_parameters`) may travel in one explicit step; a step
+            whose actual motion exceeds 2D, or that leaves the family's valid states, is
+            halved (event ``"backtrack"``).
         stopping: the stopping rule, shared by every method.
         schedule: ``schedule(step)`` may return field settings (``damping``, weights,
             ``regularizers``) to apply before that step (event ``"schedule"``).
@@ -242,16 +243,21 @@ def _explicit_step(field: GaussNewtonField, s: Tensor, ev: FieldEvaluation,
     valid states, moves a foot point more than 2D, or (with ``line_search``) does not
     decrease the sum of squared distances."""
     family = field.family
-    speed = float(ev.velocities.norm(dim=1).max()) if ev.velocities.numel() else 0.0
+    probes = family.probe_parameters()
+    watched = ev.t if probes is None else torch.cat([ev.t, probes.to(ev.t)])
+    velocities = ev.velocities
+    if probes is not None:
+        velocities = torch.cat([velocities, family.jacobian(s, probes.to(ev.t)).apply(ev.sdot)])
+    speed = float(velocities.norm(dim=1).max()) if velocities.numel() else 0.0
     dtau = 1.0 if max_move is None or speed <= max_move else max_move / speed
     limit = None if max_move is None else 2.0 * max_move
-    before = family.points(s, ev.t)
+    before = family.points(s, watched)
     objective = float((ev.distances ** 2).sum())
     nfe, descent_failures = 0, 0
     for halving in range(40):
         s_new = s + dtau * ev.sdot
         if family.is_valid(s_new):
-            after = family.points(s_new, ev.t)
+            after = family.points(s_new, watched)
             motion = (after - before).norm(dim=1).max() if after.numel() else after.new_zeros(())
             if torch.isfinite(after).all() and (limit is None or float(motion) <= limit):
                 new_family, s_new = family.rechart(s_new)

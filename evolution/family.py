@@ -133,6 +133,12 @@ class ShapeFamily(abc.ABC):
         or ``None`` when it is dense (every point depends on most parameters)."""
         return None
 
+    def probe_parameters(self) -> Tensor | None:
+        """Curve parameters ``(K,)`` whose motion the step control bounds besides the foot
+        points', or ``None`` (eq. 23 of the circular-spline paper bounds foot points only;
+        the PH paper's footnote 6 bounds every point of the curve)."""
+        return None
+
     def rechart(self, s: Tensor) -> tuple["ShapeFamily", Tensor]:
         """Re-anchor local charts (e.g. rotations) at the current state.  The curve must
         not change; the default does nothing."""

@@ -389,6 +389,11 @@ class PHSplineFamily(ShapeFamily):
         return [int(j) for j in idx[order][keep]]
 
     # -------------------------------------------------------------------- hooks
+    def probe_parameters(self) -> Tensor:
+        """Span ends and middles: with the foot points they bound the motion of the whole
+        curve in a step (footnote 6), including spans that hold no data."""
+        return torch.arange(0, 2 * self.num_segments + 1, dtype=torch.float64) / 2
+
     def parameter_scale(self, s: Tensor) -> Tensor:
         """``L`` for ``x0, y0`` and ``√(L / U)`` for the coefficients (σ = α² + β² has units
         of length per knot unit, ``U`` the knot domain's length), with ``L`` the curve
