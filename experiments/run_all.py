@@ -11,7 +11,7 @@ import time
 from . import _common as common
 
 #: Experiment modules, in the order they run.
-SCRIPTS = ["helix"]
+SCRIPTS = ["helix", "ph_examples", "convergence_rates"]
 
 
 def main(argv=None):
