@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-import warnings
 
 import torch
 
@@ -26,9 +25,9 @@ def bounding_box_diameter(points) -> float:
 
 def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = None,
         criterion: str = "max", max_steps: int = 500, method: str = evolution.EXPLICIT,
-        max_move=_AUTO, damping: float = 1e-6, refine: bool = True, stall: float = 1e-3,
-        options: dict | None = None, solver: str = "auto", line_search: bool = False,
-        observer=None, warn: bool = True) -> FitResult:
+        max_move=_AUTO, damping: float = 1e-6, pin_ends: float = 1.0, refine: bool = True,
+        stall: float = 1e-3, solver: str = "auto", warn: bool = True,
+        **evolve_options) -> FitResult:
     """Fit a G1 circular arc spline to ordered points by the evolution process.
 
     The initial curve interpolates data triples by primary arcs joined by biarcs
@@ -52,14 +51,17 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
             paper: of the bounding box diameter, which is not rotation invariant);
             ``None`` makes every step a full Gauss–Newton step (Δτ = 1).
         damping: Tikhonov λ, relative to the normal matrix (see GaussNewtonField).
+        pin_ends: weight pulling an open curve's ends to the first and last point (0: the
+            paper's setting, where an end that has run past its data point stays there).
         refine: allow adaptive refinement.
         stall: relative decrease of the mean error below which the curve is stable.
-        options: torchdiffeq solver options (e.g. ``{"step_size": 0.5}``).
         solver: normal-equation solver, ``"auto"``, ``"dense"`` or ``"banded"``.
-        line_search: also halve steps that do not decrease the squared error.
-        observer: ``observer(record, family, s)`` after every state (see
-            :func:`evolution.evolve`); ``ArcSpline(family, s)`` is that state's curve.
-        warn: warn when the tolerance is not met.
+        warn: warn when the tolerance is not met, or when the curve strays from the
+            data farther than a sound fit could (``FitResult.stray``).
+        evolve_options: passed to :func:`evolution.evolve`: ``options``, ``rtol``, ``atol``
+            and ``window`` of a torchdiffeq method, ``line_search``, ``schedule``, and
+            ``observer(record, family, s)`` after every state (``ArcSpline(family, s)`` is
+            that state's curve).
 
     Returns:
         :class:`evolution.FitResult` whose ``curve`` is an :class:`ArcSpline`.
@@ -79,16 +81,9 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         max_move = 0.05 * size
     primaries = default_primaries(data.shape[0], closed) if primary_arcs is None else int(primary_arcs)
     family, s = initial_spline(data, primaries, closed)
-    field = GaussNewtonField(family, data, damping=damping, solver=solver)
+    field = GaussNewtonField(family, data, damping=damping, pin_ends=pin_ends, solver=solver)
     stopping = Stopping(tol=tol, criterion=criterion, stall=stall, max_steps=max_steps)
     result = evolution.fit(field, s, stopping=stopping, refine=refine, method=method,
-                           max_move=max_move, options=options, line_search=line_search,
-                           observer=observer)
-    curve = ArcSpline(result.family, result.s)
-    if warn and not result.converged:
-        warnings.warn(f"arcsplines.fit: tolerance {tol:.3g} ({criterion}) not met "
-                      f"({result.reason}); max error {result.max_error:.3g}, "
-                      f"mean error {result.mean_error:.3g}", RuntimeWarning, stacklevel=2)
-    return FitResult(curve, result.max_error, result.mean_error, result.converged,
-                     result.history, result.reason, result.nfe,
-                     time.perf_counter() - started, result.t, result.distances)
+                           max_move=max_move, **evolve_options)
+    return evolution.fit_result(ArcSpline(result.family, result.s), result, started, data, tol,
+                                "arcsplines.fit", warn)

@@ -9,15 +9,18 @@ The engine knows only the :class:`ShapeFamily` interface.  Its pieces:
 - :func:`fit` — the outer loop: evolve to a stable curve, refine, repeat.
 """
 
-from ._evolve import EXPLICIT, EvolutionResult, FitResult, StepRecord, Stopping, evolve, fit, solver_names
+from ._evolve import (EXPLICIT, EvolutionResult, FitResult, StepRecord, Stopping, evolve, fit,
+                      fit_result, solver_names)
 from ._field import FieldEvaluation, GaussNewtonField, Regularizer
 from ._data import as_points, extent
+from ._diagnostics import polyline_distance, stray_distance
 from .curve import Curve
 from ._normal import solve_normal_equations
 from .family import LocalJacobian, SegmentStats, ShapeFamily
 
 __all__ = [
-    "EXPLICIT", "Curve", "as_points", "extent", "EvolutionResult", "FitResult", "FieldEvaluation", "GaussNewtonField", "LocalJacobian",
-    "Regularizer", "SegmentStats", "ShapeFamily", "StepRecord", "Stopping", "evolve", "fit",
-    "solve_normal_equations", "solver_names",
+    "EXPLICIT", "Curve", "EvolutionResult", "FieldEvaluation", "FitResult", "GaussNewtonField",
+    "LocalJacobian", "Regularizer", "SegmentStats", "ShapeFamily", "StepRecord", "Stopping",
+    "as_points", "evolve", "extent", "fit", "fit_result", "polyline_distance",
+    "solve_normal_equations", "solver_names", "stray_distance",
 ]

@@ -11,7 +11,7 @@ from torch import Tensor
 from ._field import FieldEvaluation, GaussNewtonField
 from .family import SegmentStats, ShapeFamily
 
-__all__ = ["EXPLICIT", "EvolutionResult", "FitResult", "StepRecord", "Stopping", "evolve", "fit", "solver_names"]
+__all__ = ["EXPLICIT", "EvolutionResult", "FitResult", "StepRecord", "fit_result", "Stopping", "evolve", "fit", "solver_names"]
 
 #: Name of the engine's own explicit Euler integrator with the step control of eq. (23).
 EXPLICIT = "explicit"
@@ -151,8 +151,8 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
             ``torchdiffeq.odeint`` with ``options``, ``rtol`` and ``atol``.
         max_move: D, the largest distance a foot point (and each of the family's
             :meth:`~ShapeFamily.probe_parameters`) may travel in one explicit step; a step
-            whose actual motion exceeds 2D, or that leaves the family's valid states, is
-            halved (event ``"backtrack"``).
+            that moves a foot point or a segment's end or middle more than 2D, or that
+            leaves the family's valid states, is halved (event ``"backtrack"``).
         stopping: the stopping rule, shared by every method.
         schedule: ``schedule(step)`` may return field settings (``damping``, weights,
             ``regularizers``) to apply before that step (event ``"schedule"``).
@@ -244,13 +244,16 @@ def _explicit_step(field: GaussNewtonField, s: Tensor, ev: FieldEvaluation,
     decrease the sum of squared distances."""
     family = field.family
     probes = family.probe_parameters()
-    watched = ev.t if probes is None else torch.cat([ev.t, probes.to(ev.t)])
     velocities = ev.velocities
     if probes is not None:
         velocities = torch.cat([velocities, family.jacobian(s, probes.to(ev.t)).apply(ev.sdot)])
     speed = float(velocities.norm(dim=1).max()) if velocities.numel() else 0.0
     dtau = 1.0 if max_move is None or speed <= max_move else max_move / speed
     limit = None if max_move is None else 2.0 * max_move
+    # The actual motion is checked at the segments' ends and middles too: a segment that
+    # holds no foot point must not jump either (a biarc flipping into a loop, say).
+    joints = torch.arange(0, 2 * family.num_segments + 1, dtype=ev.t.dtype, device=ev.t.device) / 2
+    watched = torch.cat([ev.t, joints])
     before = family.points(s, watched)
     objective = float((ev.distances ** 2).sum())
     nfe, descent_failures = 0, 0
@@ -341,6 +344,8 @@ class FitResult:
         reason: why the fit stopped (see :class:`EvolutionResult`).
         nfe: field evaluations; seconds: wall time of the fit.
         t, distances: ``(M,)`` foot parameters and distances of the data.
+        stray: the largest distance from the curve to the data polyline
+            (:func:`evolution.stray_distance`), which ``max_error`` does not see.
     """
 
     curve: object
@@ -353,7 +358,34 @@ class FitResult:
     seconds: float
     t: Tensor
     distances: Tensor
+    stray: float = float("nan")
 
     @property
     def steps(self) -> int:
         return self.history[-1].step if self.history else 0
+
+
+def fit_result(curve, result: EvolutionResult, started: float, data: Tensor, tol, name: str,
+               warn: bool = True) -> FitResult:
+    """The :class:`FitResult` of a family's ``fit``: measures how far the curve strays from
+    the data and warns, naming ``name``, when the tolerance was not met or the curve
+    strays farther than a sound fit could (:func:`stray_limit`)."""
+    import time
+    import warnings
+
+    from ._diagnostics import stray_distance, stray_limit
+
+    stray = stray_distance(curve, data)
+    out = FitResult(curve, result.max_error, result.mean_error, result.converged,
+                    result.history, result.reason, result.nfe, time.perf_counter() - started,
+                    result.t, result.distances, stray)
+    if warn and tol is not None and not out.converged:
+        warnings.warn(f"{name}: tolerance {tol:.3g} not met ({result.reason}); max error "
+                      f"{out.max_error:.3g}, mean error {out.mean_error:.3g}, "
+                      f"{curve.num_segments} segments", RuntimeWarning, stacklevel=3)
+    limit = stray_limit(data, 0.0 if tol is None else tol, curve.closed)
+    if warn and stray > limit:
+        warnings.warn(f"{name}: the curve strays up to {stray:.3g} from the data polyline "
+                      f"(a sound fit stays within about {limit:.3g}): a segment without data "
+                      f"has moved away from it", RuntimeWarning, stacklevel=3)
+    return out

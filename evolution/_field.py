@@ -58,12 +58,16 @@ class GaussNewtonField(nn.Module):
             normal matrix in the family's parameter scales).
         normal_weight: ω⊥.
         end_weight: ω_v.
+        pin_ends: weight of two more rows for an open curve, ``|J(t_end) ṡ − (p − x(t_end))|²``
+            with ``p`` the first and last data point: ordered data start and end at the
+            curve's ends, which eq. (15) alone does not ensure (once an end has moved past
+            its data point, nothing pulls it back).  0 (off) is the papers' setting.
         regularizers: callables returning dense rows, see :data:`Regularizer`.
         solver: ``"auto"``, ``"dense"`` or ``"banded"``.
     """
 
     def __init__(self, family: ShapeFamily, data: Tensor, *, damping: float = 1e-10,
-                 normal_weight: float = 1.0, end_weight: float = 1.0,
+                 normal_weight: float = 1.0, end_weight: float = 1.0, pin_ends: float = 0.0,
                  regularizers: Sequence[Regularizer] = (), solver: str = "auto"):
         super().__init__()
         if data.ndim != 2 or data.shape[1] != family.dim:
@@ -73,6 +77,9 @@ class GaussNewtonField(nn.Module):
         self.damping = float(damping)
         self.normal_weight = float(normal_weight)
         self.end_weight = float(end_weight)
+        self.pin_ends = float(pin_ends)
+        if min(self.damping, self.normal_weight, self.end_weight, self.pin_ends) < 0:
+            raise ValueError("damping and weights must be non-negative")
         self.regularizers = tuple(regularizers)
         self.solver = solver
 
@@ -80,7 +87,7 @@ class GaussNewtonField(nn.Module):
         """A copy with some settings changed (``family``, ``damping``, weights, ...)."""
         settings = dict(family=self.family, data=self.data, damping=self.damping,
                         normal_weight=self.normal_weight, end_weight=self.end_weight,
-                        regularizers=self.regularizers, solver=self.solver)
+                        pin_ends=self.pin_ends, regularizers=self.regularizers, solver=self.solver)
         unknown = set(changes) - set(settings)
         if unknown:
             raise ValueError(f"unknown field settings: {sorted(unknown)}")
@@ -95,21 +102,32 @@ class GaussNewtonField(nn.Module):
     def evaluate(self, s: Tensor) -> FieldEvaluation:
         """Foot points, residuals and ṡ at ``s: (P,)``."""
         family, data = self.family, self.data
+        m = data.shape[0]
         t = family.foot_points(s, data)
-        residuals = data - family.points(s, t)
+        end = family.end_mask(t)
+        weight = torch.where(end, self.end_weight, self.normal_weight)
+        targets = data
+        if self.pin_ends > 0 and not family.closed:
+            # The pins are two more rows at the curve's ends with their whole residual.
+            t = torch.cat([t, torch.tensor(family.domain, dtype=t.dtype, device=t.device)])
+            end = torch.cat([end, end.new_ones(2)])
+            weight = torch.cat([weight, weight.new_full((2,), self.pin_ends)])
+            targets = torch.cat([data, data[[0, -1]]])
+        residuals = targets - family.points(s, t)
         tangent = family.tangents(s, t)
         unit = tangent / tangent.norm(dim=1, keepdim=True).clamp(min=torch.finfo(s.dtype).tiny)
-        end = family.end_mask(t)
         # Interior foot points see only the normal plane; ends see the whole space.
         unit = torch.where(end[:, None], torch.zeros_like(unit), unit)
-        weight = torch.where(end, self.end_weight, self.normal_weight).sqrt()
+        root = weight.sqrt()
 
         jac = family.jacobian(s, t)
         normal_jac = jac.values - unit[:, :, None] * torch.einsum("md,mdb->mb", unit, jac.values)[:, None, :]
         normal_res = residuals - unit * (unit * residuals).sum(1, keepdim=True)
-        rows = jac.with_values(weight[:, None, None] * normal_jac)
+        rows = jac.with_values(root[:, None, None] * normal_jac)
         extra = [reg(family, s) for reg in self.regularizers]
-        sdot = solve_normal_equations(rows, weight[:, None] * normal_res, damping=self.damping,
+        sdot = solve_normal_equations(rows, root[:, None] * normal_res, damping=self.damping,
                                       scale=family.parameter_scale(s), extra=extra,
                                       band_order=family.band_order(), method=self.solver)
-        return FieldEvaluation(sdot, t, residuals, residuals.norm(dim=1), jac.apply(sdot))
+        residuals = residuals[:m]
+        velocities = jac.apply(sdot)[:m]
+        return FieldEvaluation(sdot, t[:m], residuals, residuals.norm(dim=1), velocities)

@@ -9,7 +9,8 @@ from typing import Callable, Optional, Union
 import torch
 from torch import Tensor
 
-from evolution import EXPLICIT, FitResult, GaussNewtonField, SegmentStats, Stopping, as_points, extent
+from evolution import (EXPLICIT, FitResult, GaussNewtonField, SegmentStats, Stopping, as_points,
+                       extent, fit_result)
 from evolution import fit as evolution_fit
 
 from ._family import PHSplineFamily
@@ -212,7 +213,7 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
         max_move: Union[str, float, None] = "auto", method: str = EXPLICIT,
         criterion: str = "max", max_steps: int = 200, stall: float = 1e-3,
         schedule: Optional[Callable[[int], Optional[dict]]] = None, refine: bool = True,
-        **evolve_options) -> FitResult:
+        warn: bool = True, **evolve_options) -> FitResult:
     """Fit a planar PH spline to ordered data by the evolution process, inserting knots
     where the error is largest until every data point is within ``tol``.
 
@@ -228,8 +229,8 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
         length: ``L_e`` of the length term (29) with weight ``length_weight`` (``None``: off).
         tikhonov: ``ω_R`` of ``|ṡ|²`` in raw parameters (0: off).
         normal_weight, end_weight: ω⊥ and ω_v.
-        pin_ends: weight of :func:`endpoint_regularizer` towards the first and last data
-            points (0: off, the paper's setting).
+        pin_ends: weight pulling the curve's ends towards the first and last data points
+            (the field's ``pin_ends``; 0: off, the paper's setting).
         damping: the engine's relative Tikhonov λ (unit-free, tiny by default: it only
             keeps the normal equations solvable where the data leave directions free).
         max_move: the largest motion of a curve point per step (footnote 6); ``"auto"``:
@@ -240,6 +241,8 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
         schedule: ``schedule(step) -> dict`` of field settings to apply before a step
             (``regularizers``, ``end_weight``, ...); see :func:`length_regularizer`.
         refine: allow knot insertion.
+        warn: warn when ``tol`` is not met, or when the curve strays from the data
+            farther than a sound fit could (``FitResult.stray``).
 
     Returns:
         :class:`evolution.FitResult` (shared with arcsplines) whose ``curve`` is a
@@ -262,22 +265,14 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
     if max_move == "auto":
         max_move = 0.05 * size
     regs = []
-    if pin_ends:
-        regs.append(endpoint_regularizer(data[0], data[-1], pin_ends))
     if length is not None:
         regs.append(length_regularizer(length, length_weight))
     if tikhonov:
         regs.append(tikhonov_regularizer(tikhonov))
     field = GaussNewtonField(family, data, damping=damping, normal_weight=normal_weight,
-                             end_weight=end_weight, regularizers=regs)
+                             end_weight=end_weight, pin_ends=pin_ends, regularizers=regs)
     stopping = Stopping(tol, criterion=criterion, stall=stall, max_steps=max_steps)
     result = evolution_fit(field, s, stopping=stopping, refine=refine and tol is not None,
                            method=method, max_move=max_move, schedule=schedule, **evolve_options)
-    out = FitResult(PHSpline(result.family, result.s), result.max_error, result.mean_error,
-                    result.converged, result.history, result.reason, result.nfe,
-                    time.perf_counter() - started, result.t, result.distances)
-    if tol is not None and not out.converged:
-        warnings.warn(f"phsplines.fit: tolerance {tol:g} not met ({result.reason}); "
-                      f"max error {out.max_error:.3g} with {result.family.num_segments} spans",
-                      RuntimeWarning, stacklevel=2)
-    return out
+    return fit_result(PHSpline(result.family, result.s), result, started, data, tol,
+                      "phsplines.fit", warn)

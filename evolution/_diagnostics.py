@@ -1,0 +1,55 @@
+"""What the data-to-curve errors do not see: how far the curve strays from the data."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["polyline_distance", "stray_distance"]
+
+_PAIRS = 1 << 22  # (queries × polyline edges) per chunk
+
+
+def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False) -> Tensor:
+    """Distances ``(K,)`` of ``queries: (K, d)`` to the polyline through ``vertices: (M, d)``
+    (closed: with the edge from the last vertex back to the first)."""
+    a = vertices
+    b = torch.roll(vertices, -1, 0)
+    if not closed:
+        a, b = a[:-1], b[:-1]
+    if a.shape[0] == 0:
+        return (queries - vertices[0]).norm(dim=1)
+    edge = b - a
+    length2 = (edge * edge).sum(1).clamp(min=torch.finfo(vertices.dtype).tiny)
+    out = []
+    for chunk in queries.split(max(1, _PAIRS // a.shape[0])):
+        rel = chunk[:, None, :] - a[None]
+        w = ((rel * edge).sum(-1) / length2).clamp(0, 1)
+        out.append((rel - w[..., None] * edge).norm(dim=-1).min(1).values)
+    return torch.cat(out)
+
+
+@torch.no_grad()
+def stray_distance(curve, data: Tensor, samples_per_segment: int = 32) -> float:
+    """The largest distance from the curve to the polyline through the ordered data: the
+    other half of a Hausdorff distance.  The fit's errors measure data to curve only, so
+    a segment that no data point's foot lies on (a loop, an end run past the data) is
+    seen here alone.
+
+    Args:
+        curve: a :class:`~evolution.Curve` (``curve(t)``, ``domain``, ``num_segments``).
+        data: ``(M, d)`` ordered points.
+    """
+    lo, hi = curve.domain
+    t = torch.linspace(lo, hi, samples_per_segment * curve.num_segments + 1,
+                       dtype=curve.s.dtype, device=curve.s.device)
+    return float(polyline_distance(curve(t), data.to(curve.s), curve.closed).max())
+
+
+def stray_limit(data: Tensor, tol: float, closed: bool) -> float:
+    """How far a sound fit may lie from the data polyline: the tolerance, and the sagitta
+    of a curve bending between two data points (a quarter of the largest gap)."""
+    gaps = (torch.roll(data, -1, 0) - data).norm(dim=1)
+    if not closed:
+        gaps = gaps[:-1]
+    return 2 * tol + 0.25 * float(gaps.max())
