@@ -27,6 +27,9 @@ from . import _geometry as geo
 
 __all__ = ["ArcSplineFamily", "SegmentControls"]
 
+#: Smallest weight w = cos φ of a valid arc (φ the half sweep): sweeps up to 240°.
+MIN_WEIGHT = -0.5
+
 #: (points × segments) pairs bounded at once in the foot-point search: bounds memory.
 _PAIR_BUDGET = 1 << 22
 
@@ -282,13 +285,19 @@ class ArcSplineFamily(ShapeFamily):
         return self.with_frames(frames), self.join(m, h, k, torch.zeros_like(w), ell)
 
     def is_valid(self, s: Tensor) -> bool:
+        """Finite, no zero chord, and no arc sweeping more than 240° (w > −1/2).
+
+        The biarc family holds arcs up to a full circle (ℓ or ℓ̂ < 0, Remark 1).  Between
+        primary arcs that follow ordered data, a biarc arc of 300° and more is a loop that
+        few or no data points see, and evolutions that entered such states grew loops of
+        the data's size (the glasses example).  Rounding a sharp corner with few arcs does
+        take arcs somewhat longer than a semicircle, hence the bound at 240°."""
         if not bool(torch.isfinite(s).all()):
             return False
         m, h, k, w, ell = self.split(s)
         ctl = self.controls(s)
         finite = all(bool(torch.isfinite(x).all()) for x in (ctl.a, ctl.b, ctl.c, ctl.w))
-        return finite and bool((h.abs() > 0).all()) and bool((ctl.w.abs() > 1e-8).all()) \
-            and bool((ctl.w > -1 + 1e-8).all())
+        return finite and bool((h.abs() > 0).all()) and bool((ctl.w > MIN_WEIGHT).all())
 
     def select_refinement(self, stats, violating) -> list[int]:
         """Section 3.4: three arcs, those breaking the criterion with the largest error
