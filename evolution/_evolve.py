@@ -369,7 +369,8 @@ def fit_result(curve, result: EvolutionResult, started: float, data: Tensor, tol
                warn: bool = True) -> FitResult:
     """The :class:`FitResult` of a family's ``fit``: measures how far the curve strays from
     the data and warns, naming ``name``, when the tolerance was not met or the curve
-    strays farther than a sound fit could (:func:`stray_limit`)."""
+    strays farther than a sound fit could (:func:`stray_limit`) and farther than twice
+    the data's largest error."""
     import time
     import warnings
 
@@ -383,7 +384,9 @@ def fit_result(curve, result: EvolutionResult, started: float, data: Tensor, tol
         warnings.warn(f"{name}: tolerance {tol:.3g} not met ({result.reason}); max error "
                       f"{out.max_error:.3g}, mean error {out.mean_error:.3g}, "
                       f"{curve.num_segments} segments", RuntimeWarning, stacklevel=3)
-    limit = stray_limit(data, 0.0 if tol is None else tol, curve.closed)
+    # Straying as far as the data lie from the curve is underfitting, which the errors
+    # report; straying farther means parts of the curve that no data point sees.
+    limit = max(stray_limit(data, 0.0 if tol is None else tol, curve.closed), 2 * out.max_error)
     if warn and stray > limit:
         warnings.warn(f"{name}: the curve strays up to {stray:.3g} from the data polyline "
                       f"(a sound fit stays within about {limit:.3g}): a segment without data "

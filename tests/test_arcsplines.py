@@ -12,7 +12,8 @@ import torch
 import arcsplines
 from arcsplines import ArcSpline, fit, initial_spline, rotation_to_zxz, zxz_rotation
 from arcsplines import _geometry as geo
-from evolution import GaussNewtonField, Stopping, evolve
+import evolution
+from evolution import EvolutionResult, GaussNewtonField, Stopping, evolve
 
 from cases_arc import CASES
 
@@ -166,7 +167,7 @@ def test_initial_primary_arcs_interpolate_their_triples():
         torch.testing.assert_close(seg["start"], data[idx[6 * i]])
         torch.testing.assert_close(seg["end"], data[idx[6 * i + 2]])
         _, _, dist = curve.closest(data[idx[6 * i + 1]][None])
-        assert float(dist) < 1e-12
+        assert float(dist.detach()) < 1e-12
 
 
 def test_initial_biarcs_are_symmetric():
@@ -416,3 +417,30 @@ def test_float32_and_far_from_origin_data():
     near = fit(data.double(), tol=1e-4)
     assert far.converged and far.curve.num_segments == near.curve.num_segments
     assert far.max_error <= 1e-4
+
+
+def test_stray_distance_against_a_dense_polyline():
+    data = helix(60, turns=1.0)
+    curve = fit(data, tol=1e-2, primary_arcs=2).curve
+    lo, hi = curve.domain
+    samples = curve(torch.linspace(lo, hi, 32 * curve.num_segments + 1, dtype=F64)).detach()
+    u = torch.linspace(0, 1, 2001, dtype=F64)[:, None, None]
+    dense = (data[:-1] + u * (data[1:] - data[:-1])).reshape(-1, 3)
+    brute = torch.cdist(samples, dense).min(1).values.max()
+    assert evolution.stray_distance(curve, data) == pytest.approx(float(brute), abs=1e-6)
+
+
+def test_a_loop_that_no_data_point_sees_is_reported():
+    th = torch.linspace(0, math.pi / 2, 40, dtype=F64)
+    data = torch.stack([torch.cos(th), torch.sin(th)], 1)
+    result = fit(data, tol=1e-6, primary_arcs=2)
+    family, s = result.curve.family, result.curve.s.detach().clone()
+    m, h, k, w, ell = family.split(s)
+    s[family.q] = 30.0 * ell[0]  # a long ℓ: the biarc's second arc turns into a loop
+    curve = ArcSpline(family, s)
+    t = family.foot_points(s, data)
+    dist = (family.points(s, t) - data).norm(dim=1)
+    fake = EvolutionResult(family, s, t, dist, result.history, True, "tolerance", 1)
+    with pytest.warns(RuntimeWarning, match="strays"):
+        out = evolution.fit_result(curve, fake, 0.0, data, 1e-6, "test")
+    assert out.stray > 10 * out.max_error

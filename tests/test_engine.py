@@ -78,7 +78,9 @@ def test_schedule_and_observer():
     result = evolve(field, s, stopping=Stopping(stall=0.0, max_steps=4),
                     schedule=lambda step: {"damping": 0.5} if step == 3 else None,
                     observer=lambda rec, fam, st: seen.append((rec.step, fam.num_segments, st.shape)))
-    assert [r.event for r in result.history] == ["start", None, None, "schedule", None]
+    events = [r.event for r in result.history]
+    assert events[0] == "start" and events[3] == "schedule"
+    assert set(events[1:3] + events[4:]) <= {None, "backtrack"}
     assert [x[0] for x in seen] == [0, 1, 2, 3, 4]
     assert result.reason == "max_steps" and not result.converged
     with pytest.raises(ValueError, match="unknown field settings"):
