@@ -3,7 +3,8 @@
 100 points of a helix, an initial spline of 10 arcs (4 primary arcs), ε = 0.001 of the
 bounding box diameter on the mean error per arc (the paper's criterion) and, for
 comparison, the library's criterion: every point within 1e-3 × the bounding box
-diagonal.  Writes snapshots of the evolution (data, initial, intermediate, final
+diagonal.  Both with the paper's D (5 % of the bounding-box diameter) and its free ends
+(no end pinning).  Writes snapshots of the evolution (data, initial, intermediate, final
 curve) and the error per step with the refinement events marked.
 
     python -m experiments.helix [--quick] [--out results]
@@ -40,8 +41,8 @@ def run(data, criterion: str, max_steps: int, snapshot_step: int):
             snapshots.setdefault(record.step, ArcSpline(family, s))
 
     result = arcsplines.fit(data, tol=1e-3 * diam, criterion=criterion, primary_arcs=4,
-                            max_steps=max_steps, max_move=0.05 * diam, observer=observe,
-                            warn=False)
+                            max_steps=max_steps, max_move=0.05 * diam, pin_ends=0.0,
+                            observer=observe, warn=False)
     return result, snapshots, diam
 
 
