@@ -13,6 +13,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
+# One thread: these problems are small, and on shared cores two threads that wait on
+# each other made the same fit up to three times slower; timings are also steadier.
+torch.set_num_threads(1)
+
 PRIMARY_COLOUR = "tab:red"
 BIARC_COLOUR = "tab:blue"
 

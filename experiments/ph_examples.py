@@ -290,7 +290,7 @@ def main(argv=None):
         ax.set_aspect("equal")
         ax.set_axis_off()
         dist = curve.closest(data2)[2].detach()
-        ax.set_title(f"{label}\nlength {float(curve.length()):.2f}, max error {float(dist.max()):.3g}",
+        ax.set_title(f"{label}\nlength {float(curve.length().detach()):.2f}, max error {float(dist.max()):.3g}",
                      fontsize=7)
     _save(fig, out / "ph_example2.png")
 

@@ -11,7 +11,8 @@ import time
 from . import _common as common
 
 #: Experiment modules, in the order they run.
-SCRIPTS = ["helix", "ph_examples", "convergence_rates"]
+SCRIPTS = ["helix", "arc_examples", "arc_fig10", "arc_tables", "ph_examples",
+           "convergence_rates", "bench", "solvers"]
 
 
 def main(argv=None):
