@@ -16,9 +16,9 @@ curve is ``c(u) = (x0, y0) + ∫ z²``: PH cubics for ``k = 2``.  Public pieces:
 """
 
 from ._family import PHSplineFamily
-from ._fit import (endpoint_regularizer, fit, initial_line, initial_tangent, length_regularizer,
+from ._fit import (fit, initial_line, initial_tangent, length_regularizer,
                    tikhonov_regularizer)
 from ._module import PHSpline
 
-__all__ = ["PHSpline", "endpoint_regularizer", "PHSplineFamily", "fit", "initial_line", "initial_tangent",
+__all__ = ["PHSpline", "PHSplineFamily", "fit", "initial_line", "initial_tangent",
            "length_regularizer", "tikhonov_regularizer"]

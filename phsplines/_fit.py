@@ -16,7 +16,7 @@ from evolution import fit as evolution_fit
 from ._family import PHSplineFamily
 from ._module import PHSpline
 
-__all__ = ["endpoint_regularizer", "fit", "initial_line", "initial_tangent", "length_regularizer",
+__all__ = ["fit", "initial_line", "initial_tangent", "length_regularizer",
            "tikhonov_regularizer"]
 
 
@@ -57,31 +57,6 @@ def tikhonov_regularizer(weight: float = 1.0) -> Callable:
     def reg(family, s: Tensor):
         p = s.shape[0]
         return torch.eye(p, dtype=s.dtype, device=s.device), s.new_zeros(p), weight
-
-    reg.weight = weight
-    return reg
-
-
-def endpoint_regularizer(first, last, weight: float = 1.0) -> Callable:
-    """Pull the curve's ends towards given points (for ordered data: the first and last
-    data points), so that no end grows a tail beyond the data, which the orthogonal
-    distances alone do not see.
-
-    Returns ``reg(family, s) -> (J_ends (4, P), p_ends − c_ends (4,), weight)``: the full
-    velocity of each curve end should close its gap to its target, like ω_v in (12).
-
-    Args:
-        first, last: ``(2,)`` targets of ``c(t0)`` and ``c(t1)``.
-        weight: the weight of each end, comparable to one data point's ω⊥.
-    """
-    targets = torch.stack([torch.as_tensor(first), torch.as_tensor(last)])
-    weight = float(weight)
-
-    def reg(family, s: Tensor):
-        t = torch.tensor(family.domain, dtype=s.dtype, device=s.device)
-        jac = family.jacobian(s, t).dense().reshape(4, -1)
-        gap = targets.to(s) - family.points(s, t)
-        return jac, gap.reshape(4), weight
 
     reg.weight = weight
     return reg
