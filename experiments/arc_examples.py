@@ -156,7 +156,7 @@ def main(argv=None):
                    criterion="mean_per_segment", primary_arcs=PRIMARY_ARCS,
                    noise_rel=paper_data.NOISE_REL, noise_seed=paper_data.NOISE_SEED,
                    library_commit=library_commit(),
-                   machine="wall times on 2 CPU cores shared with other jobs (noisy); the "
+                   machine="wall times, one torch thread on a 2-core machine (noisy where shared); the "
                            "paper's on a Pentium IV 1.73 GHz",
                    examples={name: dict(table[name], history=runs[name][1].history,
                                         data=runs[name][0]) for name in table})

@@ -43,8 +43,8 @@ SIZES = {"quick": ([60, 200], [100, 200]),
          "default": ([100, 1000], [100, 300, 500]),
          "full": ([100, 1000, 10000], list(PAPER_TABLE2))}
 
-MACHINE = ("wall times of arcsplines.fit on 2 CPU cores shared with other jobs (noisy, and "
-           "torch's default thread count); the paper's on a Pentium IV 1.73 GHz")
+MACHINE = ("wall times of arcsplines.fit, one torch thread on a 2-core machine (noisy where "
+           "the machine is shared); the paper's on a Pentium IV 1.73 GHz")
 
 
 def _fit(data, tol, max_move, primaries, max_steps):

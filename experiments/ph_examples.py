@@ -151,7 +151,12 @@ def example2(points: int, budget: int, relength: bool = False, line_search: bool
     family, s = result.family, result.s
     checkpoints = {"step 48 (ends fixed)": (history[-1].step, family.num_segments,
                                             float(family.length(s)), result.max_error)}
-    field = field.replace(regularizers=[phsplines.length_regularizer(14.0, 0.1)], end_weight=100.0)
+    # After step 48 the paper sets ω_R = 0.1 and ω_v = 100.  With the engine's tiny default
+    # damping the knot-insertion rounds oscillate and end anywhere from 0.007 to 1.2 max
+    # error (they are that sensitive); damping 1e-4, as for the noisy runs of
+    # convergence_rates, lets both rounds settle.
+    field = field.replace(regularizers=[phsplines.length_regularizer(14.0, 0.1)], end_weight=100.0,
+                          damping=1e-4)
     for label in ("4 spans, stable", "10 spans, stable"):
         if relength:
             field = field.replace(regularizers=[phsplines.length_regularizer(float(family.length(s)), 0.1)])

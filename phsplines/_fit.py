@@ -184,7 +184,7 @@ def _refined_tangent(data: Tensor, family: PHSplineFamily, threshold: float) -> 
 def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, *,
         knots=None, initial: Union[str, PHSpline] = "tangent", length: Optional[float] = None,
         length_weight: float = 1.0, tikhonov: float = 0.0, normal_weight: float = 1.0,
-        end_weight: float = 1.0, pin_ends: float = 1.0, damping: float = 1e-10,
+        end_weight: float = 1.0, pin_ends: float = 1.0, damping: float = 1e-6,
         max_move: Union[str, float, None] = "auto", method: str = EXPLICIT,
         criterion: str = "max", max_steps: int = 200, stall: float = 1e-3,
         schedule: Optional[Callable[[int], Optional[dict]]] = None, refine: bool = True,
@@ -206,8 +206,10 @@ def fit(points, segments: int = 2, order: int = 2, tol: Optional[float] = None, 
         normal_weight, end_weight: ω⊥ and ω_v.
         pin_ends: weight pulling the curve's ends towards the first and last data points
             (the field's ``pin_ends``; 0: off, the paper's setting).
-        damping: the engine's relative Tikhonov λ (unit-free, tiny by default: it only
-            keeps the normal equations solvable where the data leave directions free).
+        damping: the engine's relative Tikhonov λ (unit-free).  The default 1e-6, as in
+            arcsplines, damps the PH spline's weakly determined directions (eigenvalues
+            down to ~1e-8 of the mean), in which undamped steps oscillated (the bench's
+            rounded rectangle); 0 gives exact Gauss–Newton steps.
         max_move: the largest motion of a curve point per step (footnote 6); ``"auto"``:
             5 % of the data's extent (:func:`evolution.extent`); ``None``: full Gauss–Newton steps.
         method: ``"explicit"`` or a torchdiffeq solver name.

@@ -57,7 +57,7 @@ def test_arc_tables_quick(tmp_path):
     table = arc_tables.main(["--quick", "--out", str(tmp_path)])
     folder = tmp_path / "arc_tables"
     payload = json.loads((folder / "arc_tables.json").read_text())
-    assert payload["mode"] == "quick" and "2 CPU cores" in payload["machine"]
+    assert payload["mode"] == "quick" and "2-core" in payload["machine"]
     rows = payload["rows"]
     assert rows.keys() == table.keys()
     quick1, quick2 = arc_tables.SIZES["quick"]
