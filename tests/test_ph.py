@@ -16,6 +16,7 @@ import torch
 import phsplines
 from cases_ph import CASES
 from evolution import GaussNewtonField, Stopping, evolve
+from experiments.ph_examples import two_arcs
 from phsplines import PHSpline, PHSplineFamily
 
 F64 = torch.float64
@@ -218,20 +219,8 @@ def test_recovery_converges_quadratically():
     assert (result.s - case.s).abs().max() < 1e-10  # the same curve, the same parameters
 
 
-def _two_arcs(n=60, seed=0):
-    """Example 1's data: an S-curve of two quarter circles of radius 1 (length π) from
-    (−1, 0) up to (0, 1), centre (0, 0), then on to (1, 2), centre (0, 2); uniform noise
-    in [−0.05, 0.05] on x and y."""
-    g = np.random.default_rng(seed)
-    a = np.linspace(math.pi, math.pi / 2, n // 2, endpoint=False)
-    b = np.linspace(-math.pi / 2, 0, n - n // 2)
-    pts = np.concatenate([np.stack([np.cos(a), np.sin(a)], 1), np.stack([np.cos(b), 2 + np.sin(b)], 1)])
-    clean = torch.tensor(pts)
-    return clean + torch.tensor(g.uniform(-0.05, 0.05, pts.shape)), clean
-
-
 def test_example1_two_arcs():
-    data, clean = _two_arcs()
+    data, clean = two_arcs()  # the data of experiments.ph_examples
     result = phsplines.fit(data, segments=2, order=2, initial="line", length=math.pi,
                            length_weight=1.0, normal_weight=1.0, end_weight=1.0, pin_ends=0.0,
                            max_move=0.2)
@@ -246,11 +235,11 @@ def test_example1_two_arcs():
     # the curve follows the noise-free arcs to within the noise
     _, _, to_clean = (x.detach() for x in result.curve.closest(clean))
     assert float(to_clean.max()) < 0.07 and float(to_clean.mean()) < 0.03
-    assert float(result.curve.length()) == pytest.approx(math.pi, abs=0.1)
+    assert float(result.curve.length().detach()) == pytest.approx(math.pi, abs=0.1)
 
 
 def test_schedule_changes_the_target_length():
-    data, _ = _two_arcs()
+    data, _ = two_arcs()
     curve = phsplines.initial_line(data)
     field = GaussNewtonField(curve.family, data, regularizers=[phsplines.length_regularizer(math.pi)])
     stages = {6: {"regularizers": [phsplines.length_regularizer(4.0, 100.0)], "end_weight": 0.0}}
@@ -276,7 +265,7 @@ def test_fit_refines_until_tolerance():
 
 
 def test_initial_curves():
-    data, clean = _two_arcs()
+    data, clean = two_arcs()  # the data of experiments.ph_examples
     line = phsplines.initial_line(data)
     t = torch.linspace(0, 2, 9, dtype=F64)
     pts = line(t).detach()
