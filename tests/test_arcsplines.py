@@ -444,3 +444,17 @@ def test_a_loop_that_no_data_point_sees_is_reported():
     with pytest.warns(RuntimeWarning, match="strays"):
         out = evolution.fit_result(curve, fake, 0.0, data, 1e-6, "test")
     assert out.stray > 10 * out.max_error
+
+
+def test_no_loops_where_no_data_point_looks():
+    """The glasses example with the paper's settings once grew loops of the data's size
+    on biarc arcs that held no data point, while its errors stayed small."""
+    from experiments.paper_data import glasses_points
+    data = glasses_points()
+    diam = arcsplines.bounding_box_diameter(data)
+    result = fit(data, tol=1e-3 * diam, criterion="mean_per_segment", max_steps=100,
+                 max_move=0.05 * diam, pin_ends=0.0)
+    assert result.converged
+    assert result.stray < 0.01 * diam
+    assert all(float(seg["sweep"]) < 4 * math.pi / 3 for seg in result.curve.segments()
+               if seg["kind"] == "arc")
