@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import time
+import warnings
 from dataclasses import dataclass, field as dc_field
 from typing import Callable, Optional
 
 import torch
 from torch import Tensor
 
+from ._diagnostics import stray_distance, stray_limit
 from ._field import FieldEvaluation, GaussNewtonField
 from .family import SegmentStats, ShapeFamily
 
@@ -371,11 +374,6 @@ def fit_result(curve, result: EvolutionResult, started: float, data: Tensor, tol
     the data and warns, naming ``name``, when the tolerance was not met or the curve
     strays farther than a sound fit could (:func:`stray_limit`) and farther than twice
     the data's largest error."""
-    import time
-    import warnings
-
-    from ._diagnostics import stray_distance, stray_limit
-
     stray = stray_distance(curve, data)
     out = FitResult(curve, result.max_error, result.mean_error, result.converged,
                     result.history, result.reason, result.nfe, time.perf_counter() - started,
