@@ -183,7 +183,7 @@ def test_initial_biarcs_are_symmetric():
 def _curve_gap(c1, c2, samples=3000):
     lo, hi = c1.domain
     pts = c1(torch.linspace(lo, hi, samples, dtype=F64)).detach()
-    return float(c2.closest(pts)[2].max())
+    return float(c2.closest(pts)[2].detach().max())
 
 
 def test_helix_fit_meets_tolerance():
@@ -193,7 +193,7 @@ def test_helix_fit_meets_tolerance():
     assert result.converged
     assert result.max_error <= 1e-3 * diam
     # The reported error is the true orthogonal error.
-    _, _, dist = result.curve.closest(data)
+    dist = result.curve.closest(data)[2].detach()
     assert abs(float(dist.max()) - result.max_error) < 1e-14
     assert result.history[0].event == "start"
     assert result.history[-1].max_error == result.max_error
@@ -253,7 +253,7 @@ def test_fit_in_the_plane_matches_fit_in_space():
     lo, hi = r2.curve.domain
     t = torch.linspace(lo, hi, 300, dtype=F64)
     flat3 = torch.cat([r2.curve(t).detach(), torch.zeros(300, 1, dtype=F64)], 1)
-    assert float(r3.curve.closest(flat3)[2].max()) < 1e-3
+    assert float(r3.curve.closest(flat3)[2].detach().max()) < 1e-3
 
 
 def test_straight_line_data_gives_straight_segments():
@@ -356,7 +356,7 @@ def test_tolerance_not_met_is_reported_honestly():
         result = fit(data, tol=1e-9, max_steps=5)
     assert not result.converged and result.reason == "max_steps"
     assert result.max_error > 1e-9
-    _, _, dist = result.curve.closest(data)
+    dist = result.curve.closest(data)[2].detach()
     assert abs(float(dist.max()) - result.max_error) < 1e-14
 
 

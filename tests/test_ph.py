@@ -273,8 +273,8 @@ def test_initial_curves():
     expected = data[0] + (t / 2)[:, None] * chord  # constant speed from first to last point
     torch.testing.assert_close(pts, expected, atol=1e-13, rtol=0)
     tangent = phsplines.initial_tangent(data)
-    _, _, d_line = line.closest(data)
-    _, _, d_tangent = tangent.closest(data)
+    d_line = line.closest(data)[2].detach()
+    d_tangent = tangent.closest(data)[2].detach()
     assert float(d_tangent.max()) < 0.5 * float(d_line.max())
 
 
