@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 
-import torch
 
 import evolution
 from evolution import FitResult, GaussNewtonField, Stopping

@@ -123,8 +123,8 @@ class EvolutionResult:
         return float(self.distances.mean())
 
 
-def _record(step, tau, ev: FieldEvaluation, family, dtau=None, event=None) -> StepRecord:
-    return StepRecord(step, float(tau), float(ev.distances.mean()), float(ev.distances.max()),
+def _record(step, tau, distances: Tensor, family, dtau=None, event=None) -> StepRecord:
+    return StepRecord(step, float(tau), float(distances.mean()), float(distances.max()),
                       family.num_segments, None if dtau is None else float(dtau), event)
 
 
@@ -181,7 +181,7 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
     ev = field.evaluate(s)
     step = history[-1].step if history else 0
     if not history:
-        history.append(_record(0, tau, ev, family, event="start"))
+        history.append(_record(0, tau, ev.distances, family, event="start"))
         if observer is not None:
             observer(history[-1], family, s)
     reason = "max_steps"
@@ -224,7 +224,7 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
         field = field.replace(family=family)
         step += 1
         tau += dtau
-        history.append(_record(step, tau, ev, family, dtau, event))
+        history.append(_record(step, tau, ev.distances, family, dtau, event))
         if observer is not None:
             observer(history[-1], family, s)
     return EvolutionResult(family, s, ev.t, ev.distances, history,
@@ -324,9 +324,8 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
             break
         family, s = family.refine(result.s, chosen)
         field = field.replace(family=family)
-        ev = field.evaluate(s)
-        nfe += 1
-        history.append(_record(history[-1].step, tau, ev, family, event="refine"))
+        # Refinement leaves the curve, and so every data point's distance, unchanged.
+        history.append(_record(history[-1].step, tau, result.distances, family, event="refine"))
         if evolve_options.get("observer") is not None:
             evolve_options["observer"](history[-1], family, s)
     result.history = history

@@ -33,7 +33,6 @@ from __future__ import annotations
 import functools
 
 import matplotlib.pyplot as plt
-import torch
 
 import arcsplines
 

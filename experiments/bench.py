@@ -42,7 +42,6 @@ import warnings
 
 import matplotlib.pyplot as plt
 import numpy as np
-import torch
 
 import arcsplines
 import phsplines

@@ -46,7 +46,6 @@ only).  The final error of every run is measured by :mod:`experiments._measure`.
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 import warnings
 
