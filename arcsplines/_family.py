@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from evolution import LocalJacobian, ShapeFamily
+from evolution._spatial import candidate_pairs, first_minimum
 
 from . import _geometry as geo
 
@@ -32,9 +33,6 @@ MIN_WEIGHT = -0.5
 
 #: Shortest chord of a valid segment, relative to the curve's size.
 MIN_CHORD = 1e-7
-
-#: (points × segments) pairs bounded at once in the foot-point search: bounds memory.
-_PAIR_BUDGET = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -129,7 +127,20 @@ class ArcSplineFamily(ShapeFamily):
 
     # ------------------------------------------------------------ geometry
     def controls(self, s: Tensor) -> SegmentControls:
-        """The rational quadratic form of all segments (differentiable in ``s``)."""
+        """The rational quadratic form of all segments (differentiable in ``s``).
+
+        One evaluation of the field asks for the controls of one state several times
+        (foot points, points, tangents, Jacobian); a state without gradient keeps its
+        last controls."""
+        cached = getattr(self, "_last_controls", None)
+        if cached is not None and cached[0] is s and cached[1] == s._version:
+            return cached[2]
+        out = self._controls(s)
+        if not s.requires_grad:
+            self._last_controls = (s, s._version, out)
+        return out
+
+    def _controls(self, s: Tensor) -> SegmentControls:
         m, h, k, w, ell = self.split(s)
         a, c, b, wt = geo.primary_controls(m, h, k, w, self.frames)
         nb = self.num_biarcs
@@ -234,26 +245,13 @@ class ArcSplineFamily(ShapeFamily):
         # absolute one for coordinates far from the origin.
         eps = torch.finfo(data.dtype).eps
         floor = 1e3 * eps * float(torch.cat([data.abs().max().reshape(1), centre.abs().max().reshape(1)]).max())
-        out = data.new_empty(data.shape[0])
-        rows = max(1, _PAIR_BUDGET // max(1, n))
-        for lo in range(0, data.shape[0], rows):
-            q = data[lo:lo + rows]
-            upper, nearest_probe = _cdist(q, probes).min(1)
-            lower = _cdist(q, centre) - radius
-            keep = lower <= upper[:, None] + 1e3 * eps * (upper[:, None] + radius) + floor
-            keep[torch.arange(q.shape[0], device=q.device), owner[nearest_probe]] = True
-            point, seg = torch.nonzero(keep, as_tuple=True)
-            u = geo.closest_parameter(q[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
-            gap = geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u) - q[point]
-            d2 = (gap * gap).sum(-1)
-            nearest = d2.new_full((q.shape[0],), torch.inf).scatter_reduce(0, point, d2, "amin")
-            order = torch.arange(point.shape[0], device=point.device)
-            # The first candidate at the minimum: the lowest segment, as argmin would pick.
-            first = torch.where(d2 <= nearest[point], order, point.shape[0])
-            pick = torch.full_like(nearest, point.shape[0], dtype=torch.long).scatter_reduce(
-                0, point, first, "amin")
-            out[lo:lo + rows] = seg[pick].to(data.dtype) + u[pick]
-        return out
+        reach = (radius * (1 + 1e3 * eps) + floor)[:, None]
+        point, seg = candidate_pairs(data, probes, owner, centre - reach, centre + reach)
+        u = geo.closest_parameter(data[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
+        gap = geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u) - data[point]
+        # The lowest segment among equally near ones, as argmin over all would pick.
+        t = seg.to(data.dtype) + u
+        return t[first_minimum(point, (gap * gap).sum(-1), data.shape[0], seg)]
 
     # ---------------------------------------------------------------- hooks
     def parameter_scale(self, s: Tensor) -> Tensor:
@@ -388,11 +386,6 @@ class ArcSplineFamily(ShapeFamily):
             counts[worst] += missing
         arcs = _split_all(ctl, counts)
         return arcs_to_spline(*arcs, closed=self.closed, like=self.frames)
-
-
-def _cdist(x: Tensor, y: Tensor) -> Tensor:
-    """Exact pairwise distances (the matrix-product shortcut loses digits)."""
-    return torch.cdist(x, y, compute_mode="donot_use_mm_for_euclid_dist")
 
 
 def _batched_jacobian(fn, theta: Tensor, *args: Tensor) -> Tensor:

@@ -20,9 +20,9 @@ _AUTO = "auto"
 
 #: The settings of the circular-spline paper's method beside its start (``primary_arcs``):
 #: three arcs per refinement round, no coarsening, merging, reweighting, line search or
-#: adaptive damping.
+#: adaptive damping, and stability judged on the mean error alone.
 PAPER_METHOD = dict(refinement="paper", coarsen=False, merge=False, minimax_rounds=0,
-                    line_search=False, adaptive_damping=False)
+                    line_search=False, adaptive_damping=False, patience=None)
 
 
 def bounding_box_diameter(points) -> float:
@@ -37,8 +37,8 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         minimax_rounds: int = 0, line_search: bool = True, adaptive_damping: bool = True,
         criterion: str = "max", max_steps: int = 500, method: str = evolution.EXPLICIT,
         max_move=_AUTO, damping: float = 1e-6, pin_ends: float = 1.0, refine: bool = True,
-        stall: float = 1e-3, solver: str = "auto", warn: bool = True,
-        **evolve_options) -> FitResult:
+        stall: float = 1e-3, patience: int | None = 3, solver: str = "auto", thin_points: int | None = evolution.THIN_POINTS,
+        warn: bool = True, **evolve_options) -> FitResult:
     """Fit a G1 circular arc spline to ordered points, to a tolerance, with few pieces.
 
     The initial curve follows the data's shape: the data are split into the longest runs
@@ -92,7 +92,13 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
             last point (0: the paper's setting).
         refine: allow adaptive refinement.
         stall: relative decrease of the mean error below which the curve is stable.
+        patience: the curve is also stable once its largest error has not improved for
+            this many steps (see :class:`evolution.Stopping`; ``None``: the paper's rule).
         solver: normal-equation solver, ``"auto"``, ``"dense"`` or ``"banded"``.
+        thin_points: with more points than this, the shape start fits a subsample first
+            (every k-th point, as dense as the runs need; :func:`evolution.thinned_runs`),
+            then measures, and where need be evolves, the curve against all points;
+            ``None`` fits all points throughout.  The paper's start uses all points.
         warn: warn when the tolerance is not met, or when the curve strays from the
             data farther than a sound fit could (``FitResult.stray``).
         evolve_options: passed to :func:`evolution.evolve`: ``options``, ``rtol``, ``atol``
@@ -123,25 +129,27 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
                     max_move=0.05 * size if max_move == _AUTO else max_move, damping=damping,
                     pin_ends=pin_ends, refine=refine, refinement=refinement, coarsen=coarsen,
                     merge=merge, line_search=line_search, adaptive_damping=adaptive_damping,
-                    minimax_rounds=minimax_rounds, stall=stall, solver=solver, **evolve_options)
+                    minimax_rounds=minimax_rounds, stall=stall, patience=patience, solver=solver,
+                    thin_points=thin_points, **evolve_options)
     if primary_arcs is not None:
         primaries = int(primary_arcs)
         family, s = initial_spline(data, primaries, closed)
         return _evolve(data, family, s, tol, started, warn, settings)
-    runs = evolution.segment_runs(data, tol, closed=closed,
-                                  corner_angle=corner_angle if corners is not False else None)
+    index, runs = evolution.thinned_runs(data, tol, closed, corner_angle if corners is not False else None,
+                                         thin_points)
     if runs.noisy and warn:
         warnings.warn(f"arcsplines.fit: the data scatter about as much as the tolerance "
                       f"{tol:.3g} or more (most runs of one arc hold four points or fewer); "
                       f"a smooth curve within it may not exist", RuntimeWarning, stacklevel=2)
-    corner_points = runs.corner_points.tolist()
+    corner_points = evolution.locate_corners(data, index, runs.corner_points, closed)
     if corner_points:
         def piece(points):
             return _fit_open_piece(points, tol, settings)
         return evolution.fit_with_corners(data, corner_points, closed, piece, tol,
                                           "arcsplines.fit", warn, started)
-    family, s = spline_from_runs(_run_sequence(data, runs), runs, closed)
-    return _evolve(data, family, s, tol, started, warn, settings)
+    sub = data[index]
+    family, s = spline_from_runs(_run_sequence(sub, runs), runs, closed)
+    return _evolve(sub, family, s, tol, started, warn, settings, full=data)
 
 
 def _run_sequence(data, runs):
@@ -155,17 +163,21 @@ def _run_sequence(data, runs):
 def _fit_open_piece(points, tol, settings) -> FitResult:
     """One G1 piece between corners (an open curve with its ends pinned to them)."""
     started = time.perf_counter()
-    runs = evolution.segment_runs(points, tol, closed=False, corner_angle=None)
-    family, s = spline_from_runs(points, runs, False)
-    return _evolve(points, family, s, tol, started, False, settings)
+    index, runs = evolution.thinned_runs(points, tol, False, None, settings["thin_points"])
+    sub = points[index]
+    family, s = spline_from_runs(sub, runs, False)
+    return _evolve(sub, family, s, tol, started, False, settings, full=points)
 
 
-def _evolve(data, family, s, tol, started, warn, settings) -> FitResult:
+def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResult:
+    """Evolve ``s`` against ``data``; where ``data`` is a subsample of ``full``, measure
+    the result on ``full`` and evolve on against it if the tolerance fails there."""
     settings = dict(settings)
+    settings.pop("thin_points", None)
     field = GaussNewtonField(family, data, damping=settings.pop("damping"),
                              pin_ends=settings.pop("pin_ends"), solver=settings.pop("solver"))
     stopping = Stopping(tol=tol, criterion=settings.pop("criterion"), stall=settings.pop("stall"),
-                        max_steps=settings.pop("max_steps"))
+                        max_steps=settings.pop("max_steps"), patience=settings.pop("patience"))
     merge = settings.pop("merge")
     result = evolution.fit(field, s, stopping=stopping, **settings)
     if merge and result.converged and stopping.criterion == "max":
@@ -174,5 +186,9 @@ def _evolve(data, family, s, tol, started, warn, settings) -> FitResult:
             result.s = s_merged
             result.t = result.family.foot_points(s_merged, data)
             result.distances = (result.family.points(s_merged, result.t) - data).norm(dim=1)
+    if full is not None and full.shape[0] != data.shape[0]:
+        result = evolution.continue_on(field.replace(family=result.family, data=full), result,
+                                       stopping, settings)
+        data = full
     return evolution.fit_result(ArcSpline(result.family, result.s), result, started, data, tol,
                                 "arcsplines.fit", warn)

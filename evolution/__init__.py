@@ -6,12 +6,15 @@ The engine knows only the :class:`ShapeFamily` interface.  Its pieces:
   integrate): foot points, normal-plane projectors, normal equations, ṡ.
 - :func:`evolve` — explicit Euler with the step control of eq. (23), or any torchdiffeq
   solver by name, under one :class:`Stopping` rule.
-- :func:`fit` — the outer loop: evolve to a stable curve, refine, repeat.
+- :func:`fit` — the outer loop: evolve to a stable curve, refine, repeat, coarsen.
+- :func:`thinned_runs`, :func:`continue_on` — dense data fitted on a subsample first,
+  then measured (and evolved on) against all points.
 """
 
 from ._evolve import (EXPLICIT, EvolutionResult, FitResult, StepRecord, Stopping, evolve,
                       fit_result, solver_names)
-from ._fit import REFINEMENTS, fit
+from ._fit import REFINEMENTS, continue_on, fit
+from ._thin import RUN_POINTS, THIN_POINTS, locate_corners, thinned_runs
 from ._composite import CompositeCurve, corner_pieces, fit_with_corners
 from ._segment import CORNER_ANGLE, Runs, circle_fit, segment_runs
 from ._field import FieldEvaluation, GaussNewtonField, Regularizer
@@ -24,6 +27,7 @@ from .family import LocalJacobian, SegmentStats, ShapeFamily
 __all__ = [
     "CompositeCurve", "corner_pieces", "fit_with_corners", "EXPLICIT", "REFINEMENTS", "CORNER_ANGLE", "Runs", "circle_fit", "segment_runs", "Curve", "EvolutionResult", "FieldEvaluation", "FitResult", "GaussNewtonField",
     "LocalJacobian", "Regularizer", "SegmentStats", "ShapeFamily", "StepRecord", "Stopping",
-    "as_points", "evolve", "extent", "fit", "fit_result", "polyline_distance",
+    "as_points", "continue_on", "evolve", "extent", "fit", "fit_result", "locate_corners",
+    "RUN_POINTS", "THIN_POINTS", "thinned_runs", "polyline_distance",
     "solve_normal_equations", "solver_names", "stray_distance",
 ]

@@ -5,28 +5,33 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["polyline_distance", "stray_distance"]
+from ._spatial import candidate_pairs
 
-_PAIRS = 1 << 22  # (queries × polyline edges) per chunk
+__all__ = ["polyline_distance", "stray_distance"]
 
 
 def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False) -> Tensor:
     """Distances ``(K,)`` of ``queries: (K, d)`` to the polyline through ``vertices: (M, d)``
-    (closed: with the edge from the last vertex back to the first)."""
+    (closed: with the edge from the last vertex back to the first).  Exact, in time
+    linear in K + M (:func:`~evolution._spatial.candidate_pairs`)."""
     a = vertices
     b = torch.roll(vertices, -1, 0)
     if not closed:
         a, b = a[:-1], b[:-1]
     if a.shape[0] == 0:
         return (queries - vertices[0]).norm(dim=1)
-    edge = b - a
-    length2 = (edge * edge).sum(1).clamp(min=torch.finfo(vertices.dtype).tiny)
-    out = []
-    for chunk in queries.split(max(1, _PAIRS // a.shape[0])):
-        rel = chunk[:, None, :] - a[None]
-        w = ((rel * edge).sum(-1) / length2).clamp(0, 1)
-        out.append((rel - w[..., None] * edge).norm(dim=-1).min(1).values)
-    return torch.cat(out)
+    edges = a.shape[0]
+    owner = torch.arange(vertices.shape[0], device=vertices.device).clamp(max=edges - 1)
+    # Boxes padded by rounding units, so that no edge holding a minimum is pruned.
+    pad = 1e3 * torch.finfo(vertices.dtype).eps * float(vertices.abs().max())
+    query, edge = candidate_pairs(queries, vertices, owner, torch.minimum(a, b) - pad,
+                                  torch.maximum(a, b) + pad)
+    along = b[edge] - a[edge]
+    rel = queries[query] - a[edge]
+    length2 = (along * along).sum(1).clamp(min=torch.finfo(vertices.dtype).tiny)
+    w = ((rel * along).sum(1) / length2).clamp(0, 1)
+    gap = (rel - w[:, None] * along).norm(dim=1)
+    return gap.new_full((queries.shape[0],), torch.inf).scatter_reduce(0, query, gap, "amin")
 
 
 @torch.no_grad()

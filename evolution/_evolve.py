@@ -37,7 +37,8 @@ class StepRecord:
 
     ``step`` counts accepted steps (0 is the initial curve), ``tau`` the evolution time,
     ``dtau`` the step that led here, ``segments`` the segment count, ``event`` is
-    ``None``, ``"start"``, ``"refine"``, ``"backtrack"`` or ``"schedule"``.
+    ``None``, ``"start"``, ``"refine"``, ``"coarsen"``, ``"backtrack"``, ``"schedule"``
+    or ``"data"`` (the same curve measured on all the points after a fit to a subsample).
     """
 
     step: int
@@ -66,12 +67,17 @@ class Stopping:
         stall: the curve is *stable* once the mean error decreases by less than this
             fraction in one step.
         max_steps: budget of accepted steps (the paper's δ), refinements included.
+        patience: the curve is also stable once its largest error has not fallen by 1 %
+            below its best for this many steps: a least-squares evolution may creep on in the mean
+            while the largest error, which the tolerance judges, stays put or grows.
+            ``None`` (the paper's rule): the mean error alone decides.
     """
 
     tol: Optional[float] = None
     criterion: str = "max"
     stall: float = 1e-3
     max_steps: int = 100
+    patience: Optional[int] = None
 
     def __post_init__(self):
         if self.criterion not in CRITERIA:
@@ -80,6 +86,8 @@ class Stopping:
             raise ValueError(f"tol must be positive, got {self.tol}")
         if self.max_steps < 0:
             raise ValueError(f"max_steps must be non-negative, got {self.max_steps}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be a positive number of steps, got {self.patience}")
 
     def violations(self, family: ShapeFamily, t: Tensor, distances: Tensor) -> Tensor:
         """``(S,)`` bool: the segments that break the criterion (all False without tol)."""
@@ -131,11 +139,27 @@ def _record(step, tau, distances: Tensor, family, dtau=None, event=None) -> Step
                       family.num_segments, None if dtau is None else float(dtau), event)
 
 
-def _stable(history: list[StepRecord], stall: float) -> bool:
-    if len(history) < 2 or history[-1].event in ("refine", "coarsen"):
+#: Records after which the curve or the data differ: stability is judged after them.
+_RESTARTS = ("start", "refine", "coarsen", "data")
+
+
+def _stable(history: list[StepRecord], stopping: "Stopping") -> bool:
+    if len(history) < 2 or history[-1].event in _RESTARTS:
         return False
     before, now = history[-2].mean_error, history[-1].mean_error
-    return abs(before - now) <= stall * before
+    if abs(before - now) <= stopping.stall * before:
+        return True
+    if stopping.patience is None:
+        return False
+    since = len(history) - 1
+    while since > 0 and history[since].event not in _RESTARTS:
+        since -= 1
+    # The records since the last restart; the restart itself measures the start.
+    measure = [r.max_error for r in history[since:]]
+    if len(measure) <= stopping.patience:
+        return False
+    best_before = min(measure[:-stopping.patience])
+    return min(measure[-stopping.patience:]) > 0.99 * best_before
 
 
 def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
@@ -197,7 +221,7 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
         if stopping.met(family, ev.t, ev.distances):
             reason = "tolerance"
             break
-        if _stable(history, stopping.stall):
+        if _stable(history, stopping):
             reason = "stable"
             break
         if step >= stopping.max_steps:

@@ -66,12 +66,14 @@ class GaussNewtonField(nn.Module):
         solver: ``"auto"``, ``"dense"`` or ``"banded"``.
         point_weights: optional ``(M,)`` non-negative weights of the data points' rows
             (Lawson's reweighting towards the smallest largest error; ``None``: all 1).
+        exhaustive_search: foot points by testing every segment for every point (the
+            paper's reference path) instead of the family's exact pruned search.
     """
 
     def __init__(self, family: ShapeFamily, data: Tensor, *, damping: float = 1e-10,
                  normal_weight: float = 1.0, end_weight: float = 1.0, pin_ends: float = 0.0,
                  regularizers: Sequence[Regularizer] = (), solver: str = "auto",
-                 point_weights: Tensor | None = None):
+                 point_weights: Tensor | None = None, exhaustive_search: bool = False):
         super().__init__()
         if data.ndim != 2 or data.shape[1] != family.dim:
             raise ValueError(f"data must have shape (M, {family.dim}), got {tuple(data.shape)}")
@@ -90,13 +92,14 @@ class GaussNewtonField(nn.Module):
             if point_weights.shape != (data.shape[0],) or bool((point_weights < 0).any()):
                 raise ValueError(f"point_weights must be {data.shape[0]} non-negative weights")
         self.point_weights = point_weights
+        self.exhaustive_search = bool(exhaustive_search)
 
     def replace(self, **changes) -> "GaussNewtonField":
         """A copy with some settings changed (``family``, ``damping``, weights, ...)."""
         settings = dict(family=self.family, data=self.data, damping=self.damping,
                         normal_weight=self.normal_weight, end_weight=self.end_weight,
                         pin_ends=self.pin_ends, regularizers=self.regularizers, solver=self.solver,
-                        point_weights=self.point_weights)
+                        point_weights=self.point_weights, exhaustive_search=self.exhaustive_search)
         unknown = set(changes) - set(settings)
         if unknown:
             raise ValueError(f"unknown field settings: {sorted(unknown)}")
@@ -112,7 +115,7 @@ class GaussNewtonField(nn.Module):
         """Foot points, residuals and ṡ at ``s: (P,)``."""
         family, data = self.family, self.data
         m = data.shape[0]
-        t = family.foot_points(s, data)
+        t = family.foot_points(s, data, exhaustive=True) if self.exhaustive_search else family.foot_points(s, data)
         end = family.end_mask(t)
         weight = torch.where(end, self.end_weight, self.normal_weight)
         if self.point_weights is not None:

@@ -3,6 +3,7 @@ where it holds with room to spare."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Optional
 
 import torch
@@ -12,7 +13,7 @@ from ._evolve import EvolutionResult, StepRecord, Stopping, _record, evolve
 from ._field import GaussNewtonField
 from .family import SegmentStats
 
-__all__ = ["REFINEMENTS", "fit"]
+__all__ = ["REFINEMENTS", "continue_on", "fit"]
 
 #: ``"bulk"``: every segment that breaks the criterion is split in one round, so rounds
 #: grow with the log of the final count; ``"paper"``: the family's own rule
@@ -27,6 +28,12 @@ MINIMAX_REACH = 2.0
 #: lowered the largest error by 1 %; any refinement stops when the curve has as many segments as there are data
 #: points (a curve that needs more does not describe the data, it interpolates noise).
 STALLED_ROUNDS = 3
+
+#: A coarsening trial whose curve, right after the removal, misses some data point by
+#: more than this many tolerances is rejected without re-evolving: a few steps do not
+#: bring such a curve back (on the bench none did), and the trial's steps were most of
+#: the cost of a fit.
+COARSEN_REACH = 10.0
 
 
 def _met(stopping: Stopping, result: EvolutionResult) -> bool:
@@ -70,7 +77,8 @@ def _evolve_reweighted(field, s, stopping, minimax_rounds, history, options):
 
 def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool = True,
         refinement: str = "bulk", coarsen: bool = False, minimax_rounds: int = 0,
-        coarsen_steps: int = 12, **evolve_options) -> EvolutionResult:
+        coarsen_steps: int = 12, history: Optional[list] = None,
+        **evolve_options) -> EvolutionResult:
     """Evolve to a stable curve, refine where the criterion fails, and repeat until the
     tolerance is met, the step budget is spent, or nothing can be refined; then, with
     ``coarsen``, remove what the tolerance does not need.
@@ -88,6 +96,7 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
             stable curve misses the tolerance narrowly, before it is refined (and in each
             coarsening trial).
         coarsen_steps: step budget of one coarsening trial.
+        history: records to continue (steps are numbered on from its end).
         evolve_options: passed to :func:`evolve`.  The ``observer`` sees every state of
             the accepted path (rejected coarsening trials are not shown).
 
@@ -97,7 +106,7 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
     if refinement not in REFINEMENTS:
         raise ValueError(f"refinement must be one of {REFINEMENTS}, got {refinement!r}")
     observer = evolve_options.get("observer")
-    history: list[StepRecord] = []
+    history: list[StepRecord] = [] if history is None else history
     nfe = 0
     errors_at_refinement: list[float] = []
     while True:
@@ -184,15 +193,17 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
                 pending = chosen[: len(chosen) // 2]
             continue
         trial_field = field.replace(family=new_family)
-        marker = _record(history[-1].step, history[-1].tau, trial_field.evaluate(new_s).distances,
-                         new_family, event="coarsen")
-        nfe += 1
-        trial_history = history + [marker]
-        budget = Stopping(stopping.tol, stopping.criterion, stopping.stall,
-                          trial_history[-1].step + trial_steps)
-        trial, used = _evolve_reweighted(trial_field, new_s, budget,
-                                         minimax_rounds, trial_history, options)
-        nfe += used
+        t = new_family.foot_points(new_s, field.data)
+        start = (new_family.points(new_s, t) - field.data).norm(dim=1)
+        if float(start.max()) > COARSEN_REACH * stopping.tol:
+            trial = EvolutionResult(new_family, new_s, t, start, [], False, "reach")
+        else:
+            marker = _record(history[-1].step, history[-1].tau, start, new_family, event="coarsen")
+            trial_history = history + [marker]
+            budget = dataclasses.replace(stopping, max_steps=trial_history[-1].step + trial_steps)
+            trial, used = _evolve_reweighted(trial_field, new_s, budget,
+                                             minimax_rounds, trial_history, options)
+            nfe += used
         if _met(stopping, trial):
             history[:] = trial_history
             result = trial
@@ -209,3 +220,27 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
             keep = [u for u in chosen if u not in bad]
             pending = keep if keep and len(keep) < len(chosen) else chosen[: len(chosen) // 2]
     return result, nfe
+
+
+def continue_on(field: GaussNewtonField, result: EvolutionResult, stopping: Stopping,
+                options: dict) -> EvolutionResult:
+    """A fit to a subsample, carried over to the field's data (all the points).
+
+    The curve is measured against every point (foot points only: one pass).  Where the
+    criterion fails there, it is evolved and refined on against all points (no
+    coarsening), with the step budget that is left.  ``options`` are :func:`fit`'s
+    (``refine``, ``refinement``, ...; ``coarsen`` is ignored).  The history gets a
+    record with event ``"data"`` where the data change."""
+    family, s, data = result.family, result.s, field.data
+    t = family.foot_points(s, data)
+    distances = (family.points(s, t) - data).norm(dim=1)
+    history = list(result.history)
+    history.append(_record(history[-1].step, history[-1].tau, distances, family, event="data"))
+    met = stopping.met(family, t, distances)
+    if met or result.reason == "invalid":
+        return EvolutionResult(family, s, t, distances, history, met,
+                               "tolerance" if met else result.reason, result.nfe)
+    options = {k: v for k, v in options.items() if k != "coarsen"}
+    out = fit(field.replace(family=family), s, stopping=stopping, history=history, **options)
+    out.nfe += result.nfe
+    return out

@@ -90,11 +90,14 @@ class ShapeFamily(abc.ABC):
         """``∂x/∂s`` at fixed ``t: (N,)`` as a :class:`LocalJacobian` with ``N`` rows."""
 
     @abc.abstractmethod
-    def foot_points(self, s: Tensor, data: Tensor) -> Tensor:
+    def foot_points(self, s: Tensor, data: Tensor, exhaustive: bool = False) -> Tensor:
         """Parameters ``(M,)`` of the global closest points to ``data: (M, d)``.
 
         Curve ends are candidates; for an open curve a foot point at an end has
-        ``t`` exactly equal to ``domain[0]`` or ``domain[1]``.
+        ``t`` exactly equal to ``domain[0]`` or ``domain[1]``.  The search may prune
+        segments only where a bound proves they cannot hold the minimum, in time
+        linear in M + S (:func:`evolution._spatial.candidate_pairs`);
+        ``exhaustive=True`` tests every segment for every point (the reference).
         """
 
     @abc.abstractmethod

@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from evolution import LocalJacobian, SegmentStats, ShapeFamily
+from evolution._spatial import candidate_pairs, first_minimum
 
 from ._bspline import (bernstein_from_power, conv_tensor, insert_knot, open_uniform_knots,
                        spans_of, validate_knots)
@@ -302,46 +303,46 @@ class PHSplineFamily(ShapeFamily):
 
     # -------------------------------------------------------------- foot points
     @torch.no_grad()
-    def foot_points(self, s: Tensor, data: Tensor) -> Tensor:
+    def foot_points(self, s: Tensor, data: Tensor, exhaustive: bool = False) -> Tensor:
         """Global closest points ``t (M,)`` of ``data (M, 2)``.
 
         On each candidate span the real roots of ``c'(w)·(c(w) − p)`` (degree 4k − 3) are
         compared with the span ends (so the curve ends too).  A span is a candidate for a
         point unless the bounding box of its Bézier control points (which contains the
-        span) is farther than some curve point already is: the pruning never discards the
-        span of the true closest point.
+        span) is farther than some curve point already is (:func:`candidate_pairs`):
+        the pruning never discards the span of the true closest point.
+        ``exhaustive=True`` makes every span a candidate (the reference).
         """
         s = s.detach()
         data = data.to(s.dtype)
         curve, hodo = self._curve_polys(s)
         c = self._c(s)
         ctrl = torch.einsum("ip,jpd->jid", c["bern"], curve)
-        lo, hi = ctrl.amin(1), ctrl.amax(1)
-        half = torch.full((self.num_segments,), 0.5, dtype=s.dtype, device=s.device)
-        samples = torch.cat([curve[:, 0], _poly_eval(curve, half), ctrl[-1:, -1]], dim=0)
-        m = data.shape[0]
-        t = data.new_empty(m)
-        rows = max(1, _PAIR_CHUNK // max(1, self.num_segments))
-        for lo_i in range(0, m, rows):
-            t[lo_i:lo_i + rows] = self._foot_chunk(data[lo_i:lo_i + rows], curve, hodo, lo, hi, samples)
-        return t
+        n, m = self.num_segments, data.shape[0]
+        if exhaustive:
+            point = torch.arange(m, device=data.device).repeat_interleave(n)
+            span = torch.arange(n, device=data.device).repeat(m)
+        else:
+            half = torch.full((n,), 0.5, dtype=s.dtype, device=s.device)
+            probes = torch.cat([curve[:, 0], _poly_eval(curve, half), ctrl[-1:, -1]], dim=0)
+            owner = torch.cat([torch.arange(n), torch.arange(n), torch.tensor([n - 1])]).to(data.device)
+            # Rounding in the control points is relative to the coordinates' size.
+            pad = 1e-12 * float(torch.cat([probes.abs().max().reshape(1), data.abs().max().reshape(1)]).max())
+            point, span = candidate_pairs(data, probes, owner, ctrl.amin(1) - pad, ctrl.amax(1) + pad)
+        t = data.new_empty(point.shape[0])
+        d2 = data.new_empty(point.shape[0])
+        for lo in range(0, point.shape[0], _PAIR_CHUNK):
+            pi, sj = point[lo:lo + _PAIR_CHUNK], span[lo:lo + _PAIR_CHUNK]
+            t[lo:lo + _PAIR_CHUNK], d2[lo:lo + _PAIR_CHUNK] = self._closest_on_spans(data[pi], curve[sj], hodo[sj])
+        return (span.to(data.dtype) + t)[first_minimum(point, d2, m, span)]
 
-    def _foot_chunk(self, pts, curve, hodo, lo, hi, samples) -> Tensor:
-        m, nseg = pts.shape[0], self.num_segments
-        # Differences, not torch.cdist: its matrix-product shortcut can undershoot.
-        upper, nearest = (pts[:, None] - samples[None]).norm(dim=2).min(1)
-        gap = (lo[None] - pts[:, None]).clamp(min=0) + (pts[:, None] - hi[None]).clamp(min=0)
-        lower = gap.norm(dim=2)
-        # Rounding in the control points is relative to the coordinates' size.
-        size = samples.abs().max() + upper
-        candidate = lower <= (upper + 1e-12 * size + 1e-9 * upper)[:, None]
-        # The span of the nearest sample always competes, whatever the rounding.
-        candidate[torch.arange(m, device=pts.device), (nearest % nseg).clamp(max=nseg - 1)] = True
-        pi, sj = torch.nonzero(candidate, as_tuple=True)
-        rel = curve[sj].clone()
+    def _closest_on_spans(self, pts: Tensor, curve: Tensor, hodo: Tensor) -> tuple[Tensor, Tensor]:
+        """Local parameter and squared distance of the closest point of each span
+        (polynomials ``curve, hodo``) to each point ``pts (N, 2)``."""
+        rel = curve.clone()
         # Subtracting p from the constant term first keeps f accurate far from the origin.
-        rel[:, 0] -= pts[pi]
-        f = torch.einsum("qad,qbd,abp->qp", hodo[sj], rel, self._c(pts)["conv_f"])
+        rel[:, 0] -= pts
+        f = torch.einsum("qad,qbd,abp->qp", hodo, rel, self._c(pts)["conv_f"])
         roots = roots_in_unit_interval(f)
         ends = roots.new_tensor([0.0, 1.0]).expand(roots.shape[0], 2)
         w = torch.cat([roots, ends], dim=1)
@@ -349,12 +350,7 @@ class PHSplineFamily(ShapeFamily):
         dist2 = (gaps * gaps).sum(-1)
         best, arg = dist2.min(1)
         wq = w.gather(1, arg[:, None])[:, 0]
-        wq, best = _polish_winner(f, rel, wq, best)
-        tq = sj.to(pts.dtype) + wq
-        inf = torch.full((m,), float("inf"), dtype=pts.dtype, device=pts.device)
-        winner = inf.scatter_reduce(0, pi, best, "amin")
-        tq = torch.where(best == winner[pi], tq, torch.full_like(tq, float("inf")))
-        return inf.scatter_reduce(0, pi, tq, "amin")
+        return _polish_winner(f, rel, wq, best)
 
     # -------------------------------------------------------------- refinement
     def insert_knots(self, s: Tensor, knots: Sequence[float]) -> tuple["PHSplineFamily", Tensor]:

@@ -1,0 +1,79 @@
+"""Dense data, fitted at the density the shape needs.
+
+The same curve sampled ten times denser is the same curve, and the pieces a tolerance
+needs follow the shape.  So a fit of many points starts on every k-th of them, the
+coarsest such subsample in which every run of one arc or line still holds enough
+points to be seen; the result is then measured on, and if need be evolved further
+against, all the data.  Cost falls from (steps × M) to (steps × M / k + a few × M).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ._segment import Runs, segment_runs
+
+__all__ = ["THIN_POINTS", "RUN_POINTS", "thinned_runs", "locate_corners"]
+
+#: A fit of more points than this starts on a subsample of about this many.
+THIN_POINTS = 2000
+#: ... and takes a denser one while the median run of one arc or line holds fewer points.
+RUN_POINTS = 16
+
+
+def stride_index(count: int, stride: int, closed: bool) -> Tensor:
+    """Every ``stride``-th index of ``count`` points; an open curve keeps its last."""
+    index = torch.arange(0, count, stride)
+    if not closed and int(index[-1]) != count - 1:
+        index = torch.cat([index, torch.tensor([count - 1])])
+    return index
+
+
+def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
+                 max_points: int | None = THIN_POINTS) -> tuple[Tensor, Runs]:
+    """The subsample a fit starts on, and its runs (:func:`segment_runs`).
+
+    With ``M > max_points`` points, the stride is ``M // max_points``, halved while the
+    median run holds fewer than :data:`RUN_POINTS` points (features finer than the
+    subsample resolves) unless the runs are noise-limited (``Runs.noisy``: denser noise
+    is no better resolved).  ``max_points=None`` keeps every point.
+
+    Returns:
+        ``(index (K,), runs)``: data indices of the subsample, on the device of
+        ``data``, and the runs of ``data[index]``.
+    """
+    m = data.shape[0]
+    stride = 1 if max_points is None else max(1, m // max(int(max_points), 1))
+    while True:
+        index = stride_index(m, stride, closed).to(data.device)
+        runs = segment_runs(data[index], tol, closed=closed, corner_angle=corner_angle)
+        lengths = (runs.stop - runs.start).to(torch.float64)
+        if stride == 1 or runs.noisy or float(lengths.median()) >= RUN_POINTS:
+            return index, runs
+        stride //= 2
+
+
+def locate_corners(data: Tensor, index: Tensor, corners: Tensor, closed: bool) -> list[int]:
+    """Data indices of corners found at subsample positions ``corners`` (indices into
+    ``data[index]``): in the span between the neighbouring subsample points, the data
+    point farthest from the chord joining them (a corner's vertex, between two legs)."""
+    m, k = data.shape[0], index.shape[0]
+    found = []
+    for c in corners.tolist():
+        if closed:
+            lo, hi = int(index[(c - 1) % k]), int(index[(c + 1) % k])
+            span = torch.arange(lo, lo + (hi - lo) % m + 1, device=data.device) % m
+        else:
+            lo, hi = int(index[max(c - 1, 0)]), int(index[min(c + 1, k - 1)])
+            span = torch.arange(lo, hi + 1, device=data.device)
+        if span.shape[0] <= 2:
+            found.append(int(index[c]))
+            continue
+        a, b = data[span[0]], data[span[-1]]
+        chord = b - a
+        rel = data[span] - a
+        along = (rel @ chord) / (chord @ chord).clamp(min=torch.finfo(data.dtype).tiny)
+        gap = (rel - along[:, None] * chord).norm(dim=1)
+        found.append(int(span[int(gap.argmax())]))
+    return sorted(set(found))
