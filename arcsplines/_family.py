@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from evolution import LocalJacobian, ShapeFamily
-from evolution._spatial import candidate_pairs, first_minimum
+from evolution._spatial import candidate_pairs, closest_on_candidates
 
 from . import _geometry as geo
 
@@ -33,6 +33,9 @@ MIN_WEIGHT = -0.5
 
 #: Shortest chord of a valid segment, relative to the curve's size.
 MIN_CHORD = 1e-7
+
+#: (points × segments) per chunk of the exhaustive (reference) foot-point search.
+_EXHAUSTIVE_PAIRS = 1 << 21
 
 
 @dataclass(frozen=True)
@@ -224,18 +227,23 @@ class ArcSplineFamily(ShapeFamily):
         """Closed-form closest points (Section 3.3): the global minimum over all
         segments; curve ends are the clamped ends of the end segments.
 
-        Segments are pruned exactly: a segment is tested only where a lower bound of its
-        distance (from a ball holding it) does not exceed an upper bound of the point's
-        distance to the curve (its distance to the segments' ends and middles).
-        ``exhaustive=True`` tests every segment (the paper's Remark 3; the reference).
+        Segments are pruned exactly, in time linear in M + S: a segment is tested only
+        where a lower bound of its distance (from a box about a ball holding it) does
+        not exceed an upper bound of the point's distance to the curve (its distance to
+        a segment end or middle, then to the closest point found first;
+        :func:`~evolution._spatial.candidate_pairs`).  ``exhaustive=True`` tests every
+        segment (the paper's Remark 3; the reference).
         """
         ctl = self.controls(s)
         if exhaustive:
-            q = data[:, None, :]
-            u = geo.closest_parameter(q, ctl.a, ctl.c, ctl.b, ctl.w)            # (M, S)
-            y = geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w, u)                     # (M, S, d)
-            best = ((y - q) ** 2).sum(-1).argmin(1)
-            return best.to(data.dtype) + u.gather(1, best[:, None])[:, 0]
+            out = []
+            for chunk in data.split(max(1, _EXHAUSTIVE_PAIRS // self.num_segments)):
+                q = chunk[:, None, :]
+                u = geo.closest_parameter(q, ctl.a, ctl.c, ctl.b, ctl.w)            # (m, S)
+                y = geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w, u)                     # (m, S, d)
+                best = ((y - q) ** 2).sum(-1).argmin(1)
+                out.append(best.to(data.dtype) + u.gather(1, best[:, None])[:, 0])
+            return torch.cat(out)
         centre, radius = geo.bounding_balls(ctl.a, ctl.c, ctl.b, ctl.w)
         probes = torch.cat([ctl.a, ctl.b[-1:], geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w,
                                                             ctl.w.new_full(ctl.w.shape, 0.5))])
@@ -246,12 +254,15 @@ class ArcSplineFamily(ShapeFamily):
         eps = torch.finfo(data.dtype).eps
         floor = 1e3 * eps * float(torch.cat([data.abs().max().reshape(1), centre.abs().max().reshape(1)]).max())
         reach = (radius * (1 + 1e3 * eps) + floor)[:, None]
-        point, seg = candidate_pairs(data, probes, owner, centre - reach, centre + reach)
-        u = geo.closest_parameter(data[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
-        gap = geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u) - data[point]
-        # The lowest segment among equally near ones, as argmin over all would pick.
-        t = seg.to(data.dtype) + u
-        return t[first_minimum(point, (gap * gap).sum(-1), data.shape[0], seg)]
+        lo, hi = centre - reach, centre + reach
+        point, seg = candidate_pairs(data, probes, owner, lo, hi)
+
+        def solve(point, seg):
+            u = geo.closest_parameter(data[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
+            gap = geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u) - data[point]
+            return seg.to(data.dtype) + u, (gap * gap).sum(-1)
+
+        return closest_on_candidates(data, point, seg, lo, hi, solve)
 
     # ---------------------------------------------------------------- hooks
     def parameter_scale(self, s: Tensor) -> Tensor:

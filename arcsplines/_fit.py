@@ -37,8 +37,8 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         minimax_rounds: int = 0, line_search: bool = True, adaptive_damping: bool = True,
         criterion: str = "max", max_steps: int = 500, method: str = evolution.EXPLICIT,
         max_move=_AUTO, damping: float = 1e-6, pin_ends: float = 1.0, refine: bool = True,
-        stall: float = 1e-3, patience: int | None = 3, solver: str = "auto", thin_points: int | None = evolution.THIN_POINTS,
-        warn: bool = True, **evolve_options) -> FitResult:
+        stall: float = 1e-3, patience: int | None = None, solver: str = "auto", thin_points: int | None = evolution.THIN_POINTS,
+        reference: bool = False, warn: bool = True, **evolve_options) -> FitResult:
     """Fit a G1 circular arc spline to ordered points, to a tolerance, with few pieces.
 
     The initial curve follows the data's shape: the data are split into the longest runs
@@ -93,12 +93,18 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         refine: allow adaptive refinement.
         stall: relative decrease of the mean error below which the curve is stable.
         patience: the curve is also stable once its largest error has not improved for
-            this many steps (see :class:`evolution.Stopping`; ``None``: the paper's rule).
+            this many steps (see :class:`evolution.Stopping`).  ``None`` (default): the
+            mean error alone decides; with 3 the 10,000-point helix takes half the time,
+            but on the bench's helix and trefoil the earlier refinements cost pieces
+            that coarsening did not take back.
         solver: normal-equation solver, ``"auto"``, ``"dense"`` or ``"banded"``.
         thin_points: with more points than this, the shape start fits a subsample first
             (every k-th point, as dense as the runs need; :func:`evolution.thinned_runs`),
             then measures, and where need be evolves, the curve against all points;
             ``None`` fits all points throughout.  The paper's start uses all points.
+        reference: the paper-faithful reference path, for checking the fast one: every
+            segment tested for every foot point, dense normal equations, all points
+            throughout (``thin_points=None``).  Slow: O(M · S) per step.
         warn: warn when the tolerance is not met, or when the curve strays from the
             data farther than a sound fit could (``FitResult.stray``).
         evolve_options: passed to :func:`evolution.evolve`: ``options``, ``rtol``, ``atol``
@@ -125,12 +131,14 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         raise ValueError(f"tol must be positive, got {tol}")
     if primary_arcs is not None and corners:
         raise ValueError("corners need the start from the data's shape (primary_arcs=None)")
+    if reference:
+        solver, thin_points = "dense", None
     settings = dict(criterion=criterion, max_steps=max_steps, method=method,
                     max_move=0.05 * size if max_move == _AUTO else max_move, damping=damping,
                     pin_ends=pin_ends, refine=refine, refinement=refinement, coarsen=coarsen,
                     merge=merge, line_search=line_search, adaptive_damping=adaptive_damping,
                     minimax_rounds=minimax_rounds, stall=stall, patience=patience, solver=solver,
-                    thin_points=thin_points, **evolve_options)
+                    thin_points=thin_points, exhaustive_search=bool(reference), **evolve_options)
     if primary_arcs is not None:
         primaries = int(primary_arcs)
         family, s = initial_spline(data, primaries, closed)
@@ -175,7 +183,8 @@ def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResu
     settings = dict(settings)
     settings.pop("thin_points", None)
     field = GaussNewtonField(family, data, damping=settings.pop("damping"),
-                             pin_ends=settings.pop("pin_ends"), solver=settings.pop("solver"))
+                             pin_ends=settings.pop("pin_ends"), solver=settings.pop("solver"),
+                             exhaustive_search=settings.pop("exhaustive_search"))
     stopping = Stopping(tol=tol, criterion=settings.pop("criterion"), stall=settings.pop("stall"),
                         max_steps=settings.pop("max_steps"), patience=settings.pop("patience"))
     merge = settings.pop("merge")

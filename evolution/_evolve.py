@@ -154,8 +154,9 @@ def _stable(history: list[StepRecord], stopping: "Stopping") -> bool:
     since = len(history) - 1
     while since > 0 and history[since].event not in _RESTARTS:
         since -= 1
-    # The records since the last restart; the restart itself measures the start.
-    measure = [r.max_error for r in history[since:]]
+    # The evolved states since the last restart: a Gauss–Newton step from a fresh start
+    # may well raise the largest error before it falls, so the start sets no mark.
+    measure = [r.max_error for r in history[since + 1:]]
     if len(measure) <= stopping.patience:
         return False
     best_before = min(measure[:-stopping.patience])

@@ -106,6 +106,16 @@ class GaussNewtonField(nn.Module):
         settings.update(changes)
         return GaussNewtonField(settings.pop("family"), settings.pop("data"), **settings)
 
+    @torch.no_grad()
+    def measure(self, s: Tensor, family: ShapeFamily | None = None) -> tuple[Tensor, Tensor]:
+        """Foot parameters ``(M,)`` and orthogonal distances ``(M,)`` of the data on the
+        curve ``s`` of ``family`` (default: the field's), without the rest of an
+        evaluation."""
+        family = self.family if family is None else family
+        t = family.foot_points(s, self.data, exhaustive=True) if self.exhaustive_search \
+            else family.foot_points(s, self.data)
+        return t, (family.points(s, t) - self.data).norm(dim=1)
+
     def forward(self, tau: Tensor, s: Tensor) -> Tensor:
         """ṡ at ``s: (P,)``; ``tau`` is unused (the field is autonomous)."""
         return self.evaluate(s).sdot
@@ -115,7 +125,8 @@ class GaussNewtonField(nn.Module):
         """Foot points, residuals and ṡ at ``s: (P,)``."""
         family, data = self.family, self.data
         m = data.shape[0]
-        t = family.foot_points(s, data, exhaustive=True) if self.exhaustive_search else family.foot_points(s, data)
+        t = family.foot_points(s, data, exhaustive=True) if self.exhaustive_search \
+            else family.foot_points(s, data)
         end = family.end_mask(t)
         weight = torch.where(end, self.end_weight, self.normal_weight)
         if self.point_weights is not None:

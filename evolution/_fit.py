@@ -33,7 +33,7 @@ STALLED_ROUNDS = 3
 #: more than this many tolerances is rejected without re-evolving: a few steps do not
 #: bring such a curve back (on the bench none did), and the trial's steps were most of
 #: the cost of a fit.
-COARSEN_REACH = 10.0
+COARSEN_REACH = 30.0
 
 
 def _met(stopping: Stopping, result: EvolutionResult) -> bool:
@@ -193,9 +193,18 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
                 pending = chosen[: len(chosen) // 2]
             continue
         trial_field = field.replace(family=new_family)
-        t = new_family.foot_points(new_s, field.data)
-        start = (new_family.points(new_s, t) - field.data).norm(dim=1)
-        if float(start.max()) > COARSEN_REACH * stopping.tol:
+        t, start = field.measure(new_s, new_family)
+        reach = COARSEN_REACH * stopping.tol
+        if float(start.max()) > reach:
+            # Removals of units that are not neighbours change the curve apart from each
+            # other, so one measurement judges each: those far off are needed.
+            peak = SegmentStats.of(new_family, t, start).error_max
+            hopeless = {u for u, segs in zip(chosen, replaced) if segs and float(peak[segs].max()) > reach}
+            if hopeless:
+                needed |= hopeless
+                rest = [u for u in chosen if u not in hopeless]
+                pending = rest or None
+                continue
             trial = EvolutionResult(new_family, new_s, t, start, [], False, "reach")
         else:
             marker = _record(history[-1].step, history[-1].tau, start, new_family, event="coarsen")
@@ -231,9 +240,8 @@ def continue_on(field: GaussNewtonField, result: EvolutionResult, stopping: Stop
     coarsening), with the step budget that is left.  ``options`` are :func:`fit`'s
     (``refine``, ``refinement``, ...; ``coarsen`` is ignored).  The history gets a
     record with event ``"data"`` where the data change."""
-    family, s, data = result.family, result.s, field.data
-    t = family.foot_points(s, data)
-    distances = (family.points(s, t) - data).norm(dim=1)
+    family, s = result.family, result.s
+    t, distances = field.measure(s, family)
     history = list(result.history)
     history.append(_record(history[-1].step, history[-1].tau, distances, family, event="data"))
     met = stopping.met(family, t, distances)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -92,15 +93,15 @@ class Runs:
 
 
 # ----------------------------------------------------------------- circle fits
-def _plane(points: Tensor):
+def _plane(points: np.ndarray):
     """Centroid ``(d,)`` and in-plane axes ``(d, 2)`` (and normal ``(d,)`` for d = 3) of
     the best plane of ``points: (L, d)``."""
     centroid = points.mean(0)
     if points.shape[1] == 2:
-        return centroid, torch.eye(2, dtype=points.dtype, device=points.device), None
-    _, _, vh = torch.linalg.svd(points - centroid, full_matrices=False)
+        return centroid, np.eye(2), None
+    _, _, vh = np.linalg.svd(points - centroid, full_matrices=False)
     # A right-handed frame, so that turning about the normal has the sense seen in-plane.
-    return centroid, vh[:2].T, torch.linalg.cross(vh[0], vh[1])
+    return centroid, vh[:2].T, np.cross(vh[0], vh[1])
 
 
 def circle_fit(points: Tensor, iterations: int = 4, line_tol: float = 0.0):
@@ -119,52 +120,56 @@ def circle_fit(points: Tensor, iterations: int = 4, line_tol: float = 0.0):
         ``deviation`` holds each point's distance to the fitted circle (or line),
         out-of-plane part included; a line (``radius = inf``) passes through ``centre``
         along the unit ``direction`` (oriented from the first point to the last).
+        Tensors of the dtype and device of ``points``.
     """
+    out = _circle_fit(points.detach().cpu().numpy().astype(np.float64), iterations, line_tol)
+    return tuple(torch.as_tensor(np.asarray(x)).to(points) for x in out)
+
+
+def _circle_fit(points: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
+    """:func:`circle_fit` on a float64 array (the run search calls it thousands of times
+    on a few points each, where numpy's per-call cost is a tenth of torch's)."""
     d = points.shape[1]
     centroid, axes, plane_normal = _plane(points)
     rel = points - centroid
     uv = rel @ axes                                                  # (L, 2)
-    off_plane = (rel - uv @ axes.T).norm(dim=1)
+    off_plane = np.linalg.norm(rel - uv @ axes.T, axis=1)
     # The line: principal axis of the in-plane coordinates.
     direction = points[-1] - points[0]
     if points.shape[0] > 2:
-        _, _, vh = torch.linalg.svd(uv, full_matrices=False)
-        line_dir = vh[0]
+        line_dir = np.linalg.svd(uv, full_matrices=False)[2][0]
     else:
-        line_dir = (direction @ axes)
-    line_dir = line_dir / line_dir.norm().clamp(min=1e-300)
+        line_dir = direction @ axes
+    line_dir = line_dir / max(np.linalg.norm(line_dir), 1e-300)
     if float(line_dir @ (direction @ axes)) < 0:
         line_dir = -line_dir
     world_dir = axes @ line_dir
-    line_dev = (uv - (uv @ line_dir)[:, None] * line_dir).norm(dim=1)
-    line_dev = torch.sqrt(line_dev ** 2 + off_plane ** 2)
-    zeros = points.new_zeros(d if d == 3 else 1)
-    best = (centroid, points.new_tensor(math.inf), zeros, line_dev, world_dir)
-    if points.shape[0] < 3 or float(line_dev.max()) <= line_tol:
+    line_dev = np.linalg.norm(uv - (uv @ line_dir)[:, None] * line_dir, axis=1)
+    line_dev = np.sqrt(line_dev ** 2 + off_plane ** 2)
+    best = (centroid, np.inf, np.zeros(d if d == 3 else 1), line_dev, world_dir)
+    if points.shape[0] < 3 or line_dev.max() <= line_tol:
         return best
-    scale = uv.norm(dim=1).max().clamp(min=1e-300)
+    scale = max(np.linalg.norm(uv, axis=1).max(), 1e-300)
     x = uv / scale
-    design = torch.cat([x, torch.ones_like(x[:, :1])], 1)
-    rhs = -(x * x).sum(1)
-    sol = torch.linalg.lstsq(design, rhs[:, None]).solution[:, 0]
+    design = np.concatenate([x, np.ones_like(x[:, :1])], 1)
+    sol = np.linalg.lstsq(design, -(x * x).sum(1), rcond=None)[0]
     centre = -0.5 * sol[:2]
-    radius2 = (centre * centre).sum() - sol[2]
-    if not bool(torch.isfinite(radius2)) or float(radius2) <= 0:
+    radius2 = centre @ centre - sol[2]
+    if not np.isfinite(radius2) or radius2 <= 0:
         return best
-    radius = radius2.sqrt()
+    radius = np.sqrt(radius2)
     for _ in range(iterations):  # geometric Gauss–Newton on (centre, radius)
         diff = x - centre
-        dist = diff.norm(dim=1).clamp(min=1e-300)
-        jac = torch.cat([-diff / dist[:, None], -torch.ones_like(dist)[:, None]], 1)
-        res = dist - radius
-        step = torch.linalg.lstsq(jac, -res[:, None]).solution[:, 0]
-        if not bool(torch.isfinite(step).all()):
+        dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-300)
+        jac = np.concatenate([-diff / dist[:, None], -np.ones_like(dist)[:, None]], 1)
+        step = np.linalg.lstsq(jac, radius - dist, rcond=None)[0]
+        if not np.isfinite(step).all():
             break
         centre, radius = centre + step[:2], radius + step[2]
-    radius = radius.abs()
-    in_plane = ((x - centre).norm(dim=1) - radius).abs() * scale
-    circle_dev = torch.sqrt(in_plane ** 2 + off_plane ** 2)
-    if not bool(torch.isfinite(circle_dev).all()) or float(circle_dev.max()) >= float(line_dev.max()):
+    radius = abs(radius)
+    in_plane = np.abs(np.linalg.norm(x - centre, axis=1) - radius) * scale
+    circle_dev = np.sqrt(in_plane ** 2 + off_plane ** 2)
+    if not np.isfinite(circle_dev).all() or circle_dev.max() >= line_dev.max():
         return best
     centre_uv = centre * scale
     centre_world = centroid + axes @ centre_uv
@@ -172,7 +177,7 @@ def circle_fit(points: Tensor, iterations: int = 4, line_tol: float = 0.0):
     rel_c = uv - centre_uv
     turn = float((rel_c[:-1, 0] * rel_c[1:, 1] - rel_c[:-1, 1] * rel_c[1:, 0]).sum())
     sense = 1.0 if turn >= 0 else -1.0
-    normal = (plane_normal * sense) if d == 3 else points.new_tensor([sense])
+    normal = (plane_normal * sense) if d == 3 else np.array([sense])
     return centre_world, radius * scale, normal, circle_dev, world_dir
 
 
@@ -204,18 +209,18 @@ def _arc_frame(points: Tensor, centre: Tensor, radius: Tensor, normal: Tensor,
 
 
 # ------------------------------------------------------------------- the split
-def _fits(points: Tensor, tol: float) -> bool:
+def _fits(points: np.ndarray, tol: float) -> bool:
     """Whether one arc or line holds ``points: (L, d)`` within ``tol``.  Three points
     always lie on a circle, which proves nothing: they must lie on a line (a slicer's
     straight side, given by its two end points, must not bend into a circle through the
     next arc's first point)."""
-    _, radius, _, deviation, _ = circle_fit(points, line_tol=tol)
-    if float(deviation.max()) > tol:
+    _, radius, _, deviation, _ = _circle_fit(points, line_tol=tol)
+    if deviation.max() > tol:
         return False
-    return points.shape[0] > 3 or not bool(torch.isfinite(radius))
+    return points.shape[0] > 3 or not np.isfinite(radius)
 
 
-def _longest_run(seq: Tensor, start: int, tol: float) -> int:
+def _longest_run(seq: np.ndarray, start: int, tol: float) -> int:
     """The last index ``j`` such that ``seq[start..j]`` fits one arc within ``tol``
     (galloping search, then bisection)."""
     last = seq.shape[0] - 1
@@ -242,6 +247,7 @@ def _longest_run(seq: Tensor, start: int, tol: float) -> int:
 
 
 def _greedy(seq: Tensor, tol: float) -> list[tuple[int, int]]:
+    seq = seq.detach().cpu().numpy().astype(np.float64)
     runs, start = [], 0
     while start < seq.shape[0] - 1:
         stop = _longest_run(seq, start, tol)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["candidate_pairs", "first_minimum"]
+__all__ = ["candidate_pairs", "closest_on_candidates", "first_minimum"]
 
 #: A box or query meeting more cells than this per axis goes to the exhaustive path.
 _MAX_CELLS_PER_AXIS = 4
@@ -156,7 +156,8 @@ def candidate_pairs(points: Tensor, probes: Tensor, probe_owner: Tensor, lo: Ten
     Returns:
         ``(point (N,), segment (N,))``: each pair with box distance at most the point's
         upper bound, and for every point the segment of its nearest probe (so every
-        point has a pair).  Pairs may repeat.
+        point has a pair): these come first, as ``point[:M] = arange(M)``.  Pairs may
+        repeat.
     """
     m, d = points.shape
     if m * lo.shape[0] <= _PAIR_BUDGET:
@@ -230,3 +231,24 @@ def _exhaustive(points, upper, rows, columns, lo, hi) -> tuple[Tensor, Tensor]:
             found_p.append(r[i])
             found_s.append(columns[j])
     return torch.cat(found_p), torch.cat(found_s)
+
+
+def closest_on_candidates(points: Tensor, point: Tensor, seg: Tensor, lo: Tensor, hi: Tensor,
+                          solve) -> Tensor:
+    """Foot parameters ``(M,)`` of ``points (M, d)``: the closest of the candidate pairs
+    ``(point, seg)`` of :func:`candidate_pairs`, the lowest segment among equally near.
+
+    ``solve(point, seg)`` returns ``(t (N,), squared distance (N,))`` of the closest
+    point of each listed segment.  The first pair of each point (its nearest probe's
+    segment) is solved first; the others only where their box is nearer than that
+    solution, which is exact and leaves few pairs to solve."""
+    m = points.shape[0]
+    t_first, d2_first = solve(point[:m], seg[:m])
+    rest_p, rest_s = point[m:], seg[m:]
+    reach = d2_first.sqrt() * (1 + max(_UPPER_SLACK, 1e3 * torch.finfo(points.dtype).eps))
+    keep = (_box_distance(points[rest_p], lo[rest_s], hi[rest_s]) <= reach[rest_p]) & (rest_s != seg[:m][rest_p])
+    rest_p, rest_s = rest_p[keep], rest_s[keep]
+    t_rest, d2_rest = solve(rest_p, rest_s)
+    owner = torch.cat([point[:m], rest_p])
+    t, d2, rank = torch.cat([t_first, t_rest]), torch.cat([d2_first, d2_rest]), torch.cat([seg[:m], rest_s])
+    return t[first_minimum(owner, d2, m, rank)]

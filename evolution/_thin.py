@@ -75,5 +75,8 @@ def locate_corners(data: Tensor, index: Tensor, corners: Tensor, closed: bool) -
         rel = data[span] - a
         along = (rel @ chord) / (chord @ chord).clamp(min=torch.finfo(data.dtype).tiny)
         gap = (rel - along[:, None] * chord).norm(dim=1)
-        found.append(int(span[int(gap.argmax())]))
-    return sorted(set(found))
+        at = int(((span - int(index[c])) % m).argmin())
+        # The subsample's corner stays unless a point between is clearly farther out.
+        best = int(gap.argmax()) if float(gap.max()) > float(gap[at]) * (1 + 1e-9) + 1e-12 * float(chord.norm()) else at
+        found.append(int(span[best]))
+    return list(dict.fromkeys(found))

@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from evolution import LocalJacobian, SegmentStats, ShapeFamily
-from evolution._spatial import candidate_pairs, first_minimum
+from evolution._spatial import candidate_pairs, closest_on_candidates, first_minimum
 
 from ._bspline import (bernstein_from_power, conv_tensor, insert_knot, open_uniform_knots,
                        spans_of, validate_knots)
@@ -319,22 +319,28 @@ class PHSplineFamily(ShapeFamily):
         c = self._c(s)
         ctrl = torch.einsum("ip,jpd->jid", c["bern"], curve)
         n, m = self.num_segments, data.shape[0]
+
+        def solve(point, span):
+            t, d2 = data.new_empty(point.shape[0]), data.new_empty(point.shape[0])
+            for lo in range(0, point.shape[0], _PAIR_CHUNK):
+                pi, sj = point[lo:lo + _PAIR_CHUNK], span[lo:lo + _PAIR_CHUNK]
+                w, d2[lo:lo + _PAIR_CHUNK] = self._closest_on_spans(data[pi], curve[sj], hodo[sj])
+                t[lo:lo + _PAIR_CHUNK] = sj.to(data.dtype) + w
+            return t, d2
+
         if exhaustive:
             point = torch.arange(m, device=data.device).repeat_interleave(n)
             span = torch.arange(n, device=data.device).repeat(m)
-        else:
-            half = torch.full((n,), 0.5, dtype=s.dtype, device=s.device)
-            probes = torch.cat([curve[:, 0], _poly_eval(curve, half), ctrl[-1:, -1]], dim=0)
-            owner = torch.cat([torch.arange(n), torch.arange(n), torch.tensor([n - 1])]).to(data.device)
-            # Rounding in the control points is relative to the coordinates' size.
-            pad = 1e-12 * float(torch.cat([probes.abs().max().reshape(1), data.abs().max().reshape(1)]).max())
-            point, span = candidate_pairs(data, probes, owner, ctrl.amin(1) - pad, ctrl.amax(1) + pad)
-        t = data.new_empty(point.shape[0])
-        d2 = data.new_empty(point.shape[0])
-        for lo in range(0, point.shape[0], _PAIR_CHUNK):
-            pi, sj = point[lo:lo + _PAIR_CHUNK], span[lo:lo + _PAIR_CHUNK]
-            t[lo:lo + _PAIR_CHUNK], d2[lo:lo + _PAIR_CHUNK] = self._closest_on_spans(data[pi], curve[sj], hodo[sj])
-        return (span.to(data.dtype) + t)[first_minimum(point, d2, m, span)]
+            t, d2 = solve(point, span)
+            return t[first_minimum(point, d2, m, span)]
+        half = torch.full((n,), 0.5, dtype=s.dtype, device=s.device)
+        probes = torch.cat([curve[:, 0], _poly_eval(curve, half), ctrl[-1:, -1]], dim=0)
+        owner = torch.cat([torch.arange(n), torch.arange(n), torch.tensor([n - 1])]).to(data.device)
+        # Rounding in the control points is relative to the coordinates' size.
+        pad = 1e-12 * float(torch.cat([probes.abs().max().reshape(1), data.abs().max().reshape(1)]).max())
+        lo, hi = ctrl.amin(1) - pad, ctrl.amax(1) + pad
+        point, span = candidate_pairs(data, probes, owner, lo, hi)
+        return closest_on_candidates(data, point, span, lo, hi, solve)
 
     def _closest_on_spans(self, pts: Tensor, curve: Tensor, hodo: Tensor) -> tuple[Tensor, Tensor]:
         """Local parameter and squared distance of the closest point of each span
