@@ -178,7 +178,7 @@ def fit_with_corners(data: Tensor, corners: Sequence[int], closed: bool,
     reason = "tolerance" if converged else (reasons[0] if reasons else "tolerance_lost")
     out = FitResult(curve, max_error, float(distances.mean()), converged, history, reason,
                     sum(r.nfe for r in results), time.perf_counter() - started, t, distances,
-                    stray_distance(curve, data), curve.corners)
+                    stray_distance(curve, data, t=t), curve.corners)
     if warn and not converged:
         warnings.warn(f"{name}: tolerance {tol:.3g} not met ({reason}); max error "
                       f"{max_error:.3g} over {len(results)} pieces between corners",

@@ -10,10 +10,12 @@ from ._spatial import candidate_pairs
 __all__ = ["polyline_distance", "stray_distance"]
 
 
-def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False) -> Tensor:
+def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False,
+                      near: Tensor | None = None) -> Tensor:
     """Distances ``(K,)`` of ``queries: (K, d)`` to the polyline through ``vertices: (M, d)``
     (closed: with the edge from the last vertex back to the first).  Exact, in time
-    linear in K + M (:func:`~evolution._spatial.candidate_pairs`)."""
+    linear in K + M (:func:`~evolution._spatial.candidate_pairs`); ``near (K,)``,
+    optional, names a vertex near each query (a hint that saves the search for one)."""
     a = vertices
     b = torch.roll(vertices, -1, 0)
     if not closed:
@@ -25,7 +27,7 @@ def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False) -
     # Boxes padded by rounding units, so that no edge holding a minimum is pruned.
     pad = 1e3 * torch.finfo(vertices.dtype).eps * float(vertices.abs().max())
     query, edge = candidate_pairs(queries, vertices, owner, torch.minimum(a, b) - pad,
-                                  torch.maximum(a, b) + pad)
+                                  torch.maximum(a, b) + pad, near)
     along = b[edge] - a[edge]
     rel = queries[query] - a[edge]
     length2 = (along * along).sum(1).clamp(min=torch.finfo(vertices.dtype).tiny)
@@ -35,7 +37,8 @@ def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False) -
 
 
 @torch.no_grad()
-def stray_distance(curve, data: Tensor, samples_per_segment: int = 32) -> float:
+def stray_distance(curve, data: Tensor, samples_per_segment: int = 32,
+                   t: Tensor | None = None) -> float:
     """The largest distance from the curve to the polyline through the ordered data: the
     other half of a Hausdorff distance.  The fit's errors measure data to curve only, so
     a segment that no data point's foot lies on (a loop, an end run past the data) is
@@ -44,11 +47,19 @@ def stray_distance(curve, data: Tensor, samples_per_segment: int = 32) -> float:
     Args:
         curve: a :class:`~evolution.Curve` (``curve(t)``, ``domain``, ``num_segments``).
         data: ``(M, d)`` ordered points.
+        t: optional ``(M,)`` foot parameters of the data on ``curve``: each curve sample
+            then starts from the data point whose foot is nearest in parameter, so
+            that the cost stays linear however densely the data are sampled.
     """
     lo, hi = curve.domain
-    t = torch.linspace(lo, hi, samples_per_segment * curve.num_segments + 1,
-                       dtype=curve.s.dtype, device=curve.s.device)
-    return float(polyline_distance(curve(t), data.to(curve.s), curve.closed).max())
+    samples = torch.linspace(lo, hi, samples_per_segment * curve.num_segments + 1,
+                             dtype=curve.s.dtype, device=curve.s.device)
+    near = None
+    if t is not None:
+        order = torch.argsort(t)
+        at = torch.searchsorted(t[order].contiguous(), samples.contiguous()).clamp(max=t.shape[0] - 1)
+        near = order[at]
+    return float(polyline_distance(curve(samples), data.to(curve.s), curve.closed, near).max())
 
 
 def stray_limit(data: Tensor, tol: float, closed: bool) -> float:

@@ -402,7 +402,7 @@ def fit_result(curve, result: EvolutionResult, started: float, data: Tensor, tol
     the data and warns, naming ``name``, when the tolerance was not met or the curve
     strays farther than a sound fit could (:func:`stray_limit`) and farther than twice
     the data's largest error."""
-    stray = stray_distance(curve, data)
+    stray = stray_distance(curve, data, t=result.t)
     out = FitResult(curve, result.max_error, result.mean_error, result.converged,
                     result.history, result.reason, result.nfe, time.perf_counter() - started,
                     result.t, result.distances, stray)

@@ -25,9 +25,13 @@ REFINEMENTS = ("bulk", "paper")
 MINIMAX_REACH = 2.0
 
 #: Bulk refinement stops (reason ``"stalled"``) when this many rounds in a row have not
-#: lowered the largest error by 1 %; any refinement stops when the curve has as many segments as there are data
-#: points (a curve that needs more does not describe the data, it interpolates noise).
+#: lowered the largest error by 1 % while the segments grew by STALLED_GROWTH or more
+#: (noise: each round splits many segments and none helps); a long curve that needs a
+#: few more segments here and there goes on.  Any refinement stops when the curve has
+#: as many segments as there are data points (a curve that needs more does not
+#: describe the data, it interpolates noise).
 STALLED_ROUNDS = 3
+STALLED_GROWTH = 0.1
 
 #: A coarsening trial whose curve, right after the removal, misses some data point by
 #: more than this many tolerances is rejected without re-evolving: a few steps do not
@@ -114,9 +118,12 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
         nfe += used
         if _met(stopping, result) or not refine or result.reason not in ("stable",):
             break
-        errors_at_refinement.append(result.max_error)
-        stalled = refinement == "bulk" and len(errors_at_refinement) > STALLED_ROUNDS and \
-            errors_at_refinement[-1] > 0.99 * errors_at_refinement[-1 - STALLED_ROUNDS]
+        errors_at_refinement.append((result.max_error, result.family.num_segments))
+        if refinement == "bulk" and len(errors_at_refinement) > STALLED_ROUNDS:
+            (error_then, count_then), (error_now, count_now) = errors_at_refinement[-1 - STALLED_ROUNDS], errors_at_refinement[-1]
+            stalled = error_now > 0.99 * error_then and count_now >= (1 + STALLED_GROWTH) * count_then
+        else:
+            stalled = False
         family = result.family
         violating = stopping.violations(family, result.t, result.distances)
         if refinement == "paper":

@@ -101,7 +101,23 @@ def _plane(points: np.ndarray):
         return centroid, np.eye(2), None
     _, _, vh = np.linalg.svd(points - centroid, full_matrices=False)
     # A right-handed frame, so that turning about the normal has the sense seen in-plane.
-    return centroid, vh[:2].T, np.cross(vh[0], vh[1])
+    e1, e2 = vh[0], vh[1]
+    normal = np.array([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
+                       e1[0] * e2[1] - e1[1] * e2[0]])
+    return centroid, vh[:2].T, normal
+
+
+def _row_norms(a: np.ndarray) -> np.ndarray:
+    return np.sqrt((a * a).sum(1))
+
+
+def _least_squares(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``argmin |a x − b|`` for a few well-scaled columns, by the normal equations
+    (a tenth of the cost of an SVD-based solve on runs of a few points)."""
+    try:
+        return np.linalg.solve(a.T @ a, a.T @ b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(a, b, rcond=None)[0]
 
 
 def circle_fit(points: Tensor, iterations: int = 4, line_tol: float = 0.0):
@@ -133,7 +149,7 @@ def _circle_fit(points: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
     centroid, axes, plane_normal = _plane(points)
     rel = points - centroid
     uv = rel @ axes                                                  # (L, 2)
-    off_plane = np.linalg.norm(rel - uv @ axes.T, axis=1)
+    off_plane = _row_norms(rel - uv @ axes.T) if d == 3 else np.zeros(len(points))
     # The line: principal axis of the in-plane coordinates.
     direction = points[-1] - points[0]
     if points.shape[0] > 2:
@@ -144,15 +160,16 @@ def _circle_fit(points: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
     if float(line_dir @ (direction @ axes)) < 0:
         line_dir = -line_dir
     world_dir = axes @ line_dir
-    line_dev = np.linalg.norm(uv - (uv @ line_dir)[:, None] * line_dir, axis=1)
+    line_dev = _row_norms(uv - (uv @ line_dir)[:, None] * line_dir)
     line_dev = np.sqrt(line_dev ** 2 + off_plane ** 2)
     best = (centroid, np.inf, np.zeros(d if d == 3 else 1), line_dev, world_dir)
-    if points.shape[0] < 3 or line_dev.max() <= line_tol:
+    scale = max(_row_norms(uv).max(), 1e-300)
+    # Collinear to rounding: a line (a circle through them would be one of huge radius).
+    if points.shape[0] < 3 or line_dev.max() <= max(line_tol, 1e-13 * scale):
         return best
-    scale = max(np.linalg.norm(uv, axis=1).max(), 1e-300)
     x = uv / scale
     design = np.concatenate([x, np.ones_like(x[:, :1])], 1)
-    sol = np.linalg.lstsq(design, -(x * x).sum(1), rcond=None)[0]
+    sol = _least_squares(design, -(x * x).sum(1))
     centre = -0.5 * sol[:2]
     radius2 = centre @ centre - sol[2]
     if not np.isfinite(radius2) or radius2 <= 0:
@@ -160,14 +177,16 @@ def _circle_fit(points: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
     radius = np.sqrt(radius2)
     for _ in range(iterations):  # geometric Gauss–Newton on (centre, radius)
         diff = x - centre
-        dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-300)
+        dist = np.maximum(_row_norms(diff), 1e-300)
         jac = np.concatenate([-diff / dist[:, None], -np.ones_like(dist)[:, None]], 1)
-        step = np.linalg.lstsq(jac, radius - dist, rcond=None)[0]
+        step = _least_squares(jac, radius - dist)
         if not np.isfinite(step).all():
             break
         centre, radius = centre + step[:2], radius + step[2]
+        if abs(step).max() < 1e-13:
+            break
     radius = abs(radius)
-    in_plane = np.abs(np.linalg.norm(x - centre, axis=1) - radius) * scale
+    in_plane = np.abs(_row_norms(x - centre) - radius) * scale
     circle_dev = np.sqrt(in_plane ** 2 + off_plane ** 2)
     if not np.isfinite(circle_dev).all() or circle_dev.max() >= line_dev.max():
         return best

@@ -21,6 +21,8 @@ _MAX_CELLS_PER_AXIS = 4
 #: (queries × items) per chunk of the exhaustive path, and queries per chunk of the grid.
 _PAIR_BUDGET = 1 << 22
 _QUERY_CHUNK = 1 << 16
+#: Up to this many (query × box) pairs, testing all of them beats building a grid.
+_FEW_PAIRS = 1 << 16
 #: Upper bounds are compared with this relative slack (and at least a thousand rounding
 #: units), so rounding never prunes the segment that holds the minimum.
 _UPPER_SLACK = 1e-9
@@ -64,10 +66,14 @@ class _Grid:
         return owner, cell
 
 
-def _grid_for(points: Tensor, lo: Tensor, hi: Tensor) -> _Grid:
-    """A grid over points and boxes with cells the median box size."""
+def _grid_for(points: Tensor, lo: Tensor, hi: Tensor, reach: Tensor | None = None) -> _Grid:
+    """A grid over points and boxes with cells the median box size, or the median
+    ``reach`` of the points' queries where that is larger (curve samples against
+    densely sampled data)."""
     extent = (hi - lo).amax(-1)
     size = float(extent.median()) if extent.numel() else 0.0
+    if reach is not None and reach.numel():
+        size = max(size, 2 * float(reach.median()))
     low = torch.minimum(points.amin(0), lo.amin(0))
     high = torch.maximum(points.amax(0), hi.amax(0))
     span = float((high - low).max())
@@ -142,7 +148,7 @@ def first_minimum(owner: Tensor, value: Tensor, count: int, rank: Tensor) -> Ten
 
 
 def candidate_pairs(points: Tensor, probes: Tensor, probe_owner: Tensor, lo: Tensor,
-                    hi: Tensor) -> tuple[Tensor, Tensor]:
+                    hi: Tensor, near: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Every (point, segment) pair in which the segment may hold the point's closest
     point of the curve.
 
@@ -152,6 +158,8 @@ def candidate_pairs(points: Tensor, probes: Tensor, probe_owner: Tensor, lo: Ten
             to a near probe bounds a point's distance to the curve from above.
         probe_owner: ``(K,)`` the segment each probe lies on.
         lo, hi: ``(S, d)`` boxes that hold the segments (pad them for rounding).
+        near: optional ``(M,)`` index of a probe near each point (from what the caller
+            knows, such as the data's order), used instead of searching for one.
 
     Returns:
         ``(point (N,), segment (N,))``: each pair with box distance at most the point's
@@ -160,16 +168,22 @@ def candidate_pairs(points: Tensor, probes: Tensor, probe_owner: Tensor, lo: Ten
         repeat.
     """
     m, d = points.shape
-    if m * lo.shape[0] <= _PAIR_BUDGET:
-        # Few pairs: testing them all is faster than building a grid.
+    slack = 1 + max(_UPPER_SLACK, 1e3 * torch.finfo(points.dtype).eps)
+    few = m * lo.shape[0] <= _FEW_PAIRS
+    if near is not None:
+        nearest = near
+        upper = (points - probes[near]).norm(dim=-1)
+    elif few:
         upper, nearest = _nearest(points, probes)
-        upper = upper * (1 + max(_UPPER_SLACK, 1e3 * torch.finfo(points.dtype).eps))
+    else:
+        upper, nearest = _upper_bounds(points, probes, _grid_for(points, lo, hi))
+    upper = upper * slack
+    if few:
+        # Few pairs: testing them all is faster than building a grid.
         every = torch.arange(lo.shape[0], device=lo.device)
         point, seg = _exhaustive(points, upper, torch.arange(m, device=points.device), every, lo, hi)
         return torch.cat([torch.arange(m, device=points.device), point]), torch.cat([probe_owner[nearest], seg])
-    grid = _grid_for(points, lo, hi)
-    upper, nearest = _upper_bounds(points, probes, grid)
-    upper = upper * (1 + max(_UPPER_SLACK, 1e3 * torch.finfo(points.dtype).eps))
+    grid = _grid_for(points, lo, hi, upper)
     parts_p, parts_s = [torch.arange(m, device=points.device)], [probe_owner[nearest]]
 
     box_lo, box_hi = grid.cell(lo), grid.cell(hi)

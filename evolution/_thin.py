@@ -34,10 +34,12 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
                  max_points: int | None = THIN_POINTS) -> tuple[Tensor, Runs]:
     """The subsample a fit starts on, and its runs (:func:`segment_runs`).
 
-    With ``M > max_points`` points, the stride is ``M // max_points``, halved while the
-    median run holds fewer than :data:`RUN_POINTS` points (features finer than the
-    subsample resolves) unless the runs are noise-limited (``Runs.noisy``: denser noise
-    is no better resolved).  ``max_points=None`` keeps every point.
+    With ``M > max_points`` points, the stride is ``M // max_points``, made smaller
+    (in proportion, at least halved) while the median run holds fewer than
+    :data:`RUN_POINTS` points (features finer than the
+    subsample resolves) unless the runs are noise-limited (``Runs.noisy``, and no
+    longer in points after a halving: denser noise is no better resolved).
+    ``max_points=None`` keeps every point.
 
     Returns:
         ``(index (K,), runs)``: data indices of the subsample, on the device of
@@ -45,13 +47,19 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
     """
     m = data.shape[0]
     stride = 1 if max_points is None else max(1, m // max(int(max_points), 1))
+    before = None
     while True:
         index = stride_index(m, stride, closed).to(data.device)
         runs = segment_runs(data[index], tol, closed=closed, corner_angle=corner_angle)
-        lengths = (runs.stop - runs.start).to(torch.float64)
-        if stride == 1 or runs.noisy or float(lengths.median()) >= RUN_POINTS:
+        median = float((runs.stop - runs.start).to(torch.float64).median())
+        # Short runs are noise when twice the points give runs no longer in points;
+        # a subsample too coarse for the shape looks the same at first.
+        noise_limited = runs.noisy and before is not None and median <= 1.25 * before
+        if stride == 1 or median >= RUN_POINTS or noise_limited:
             return index, runs
-        stride //= 2
+        # Runs hold about `median` points at this stride: the stride that gives them
+        # RUN_POINTS (at least halved, so that noise shows itself in one more try).
+        before, stride = median, max(1, min(stride // 2, int(stride * median / RUN_POINTS)))
 
 
 def locate_corners(data: Tensor, index: Tensor, corners: Tensor, closed: bool) -> list[int]:
