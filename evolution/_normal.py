@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+import scipy.linalg
 import torch
 from torch import Tensor
 
@@ -134,7 +135,6 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
         mu = ab[width].mean().clamp(min=torch.finfo(ab.dtype).tiny)
         ab[width] += max(damping, MIN_DAMPING) * mu
         try:
-            import scipy.linalg
             z = scipy.linalg.solveh_banded(ab.detach().cpu().numpy(), g.detach().cpu().numpy(),
                                            lower=False, check_finite=False)
             z = torch.from_numpy(np.ascontiguousarray(z)).to(g)

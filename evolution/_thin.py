@@ -35,7 +35,7 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
     """The subsample a fit starts on, and its runs (:func:`segment_runs`).
 
     With ``M > max_points`` points, the stride is ``M // max_points``, made smaller
-    (in proportion, at least halved) while the median run holds fewer than
+    (in proportion, by a factor of 2 to 4) while the median run holds fewer than
     :data:`RUN_POINTS` points (features finer than the
     subsample resolves) unless the runs are noise-limited (``Runs.noisy``, and no
     longer in points after a halving: denser noise is no better resolved).
@@ -58,8 +58,10 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
         if stride == 1 or median >= RUN_POINTS or noise_limited:
             return index, runs
         # Runs hold about `median` points at this stride: the stride that gives them
-        # RUN_POINTS (at least halved, so that noise shows itself in one more try).
-        before, stride = median, max(1, min(stride // 2, int(stride * median / RUN_POINTS)))
+        # RUN_POINTS, but at least halved and at most quartered (noise, whose runs stay
+        # short, then shows itself in one more try without going to every point).
+        wanted = int(stride * median / RUN_POINTS)
+        before, stride = median, max(1, min(stride // 2, max(stride // 4, wanted)))
 
 
 def locate_corners(data: Tensor, index: Tensor, corners: Tensor, closed: bool) -> list[int]:

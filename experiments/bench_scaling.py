@@ -1,0 +1,237 @@
+"""Scaling of whole fits with the number of points and of segments (issue 8).
+
+Series, every fit with the library's defaults and a fixed tolerance in data units:
+
+- ``points``: the helix of :mod:`experiments.helix` (4 turns), 10^3 ... 10^6 points,
+  tol = 1e-3 × its bounding-box diagonal: the same curve ever more densely sampled
+  (about 22 segments).
+- ``segments``: helices of 4 turns per 100 points (:func:`paper_data.helix_turns_points`,
+  the density of Table 2), 10^3 ... 10^5 points, the same tol in data units: the
+  segments grow with the points (about 170 per 1,000 points).
+- ``ph``: PH Example 1 (the paper's settings), and the winding curve of Example 2 with
+  10,000 points from 50 spans (``segments=50``, tol = 1e-3 × its extent), from the
+  default tangent start and from the paper's straight-line start.
+
+Each case runs in a fresh process (a small fit first warms it up, untimed), so its peak
+memory is that process's largest resident set (torch's own ~0.35 GB included).  Where
+it finishes in reasonable time, the same data are fitted again by the paper-faithful
+reference path (``reference=True``: every segment tested for every foot point, dense
+normal equations, all points throughout), and always by one call of
+``scipy.interpolate.splprep`` (cubic, smoothing ``s = M (tol/2)^2``: what a smoothing
+spline costs on the same points; its error is not searched for).  Ratios are of wall
+times in the same process.  Slopes are least-squares fits of log time on log size.
+
+    python -m experiments.bench_scaling [--quick] [--out results] [--series points segments ph]
+        [--timeout seconds-per-case]
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import resource
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import torch
+
+from . import _common as common
+
+#: series -> sizes (full run, quick run)
+SIZES = {
+    "points": ([1_000, 3_000, 10_000, 30_000, 100_000, 300_000, 1_000_000], [500, 1_000]),
+    "segments": ([300, 1_000, 3_000, 10_000, 30_000, 100_000], [300]),
+    "ph": (["example1", "tangent:10000", "line:10000"], ["example1", "tangent:1000"]),
+}
+#: The reference path runs up to these sizes (its cost grows as points × segments).
+REFERENCE_MAX = {"points": 10_000, "segments": 3_000}
+#: The issue's targets: case -> (seconds, peak GiB or None).
+TARGETS = {
+    "points:10000": (0.5, None), "points:1000000": (30.0, 2.0), "segments:1000": (1.0, None),
+    "segments:100000": (60.0, None), "ph:example1": (0.1, None), "ph:line:10000": (2.0, None),
+    "ph:tangent:10000": (2.0, None),
+}
+
+
+def _helix_case(series: str, n: int):
+    from .helix import helix_points
+    from .paper_data import helix_turns_points
+    import arcsplines
+    if series == "points":
+        data = helix_points(n)
+        return data, 1e-3 * arcsplines.bounding_box_diameter(data)
+    return helix_turns_points(4 * n / 100, n), 1e-3 * arcsplines.bounding_box_diameter(helix_points(100))
+
+
+def _splprep_seconds(data: torch.Tensor, tol: float) -> float:
+    from scipy.interpolate import splprep
+    x = data.numpy().T
+    started = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        splprep(x, s=x.shape[1] * (tol / 2) ** 2, k=3)
+    return time.perf_counter() - started
+
+
+def _row(result, tol, seconds=None) -> dict:
+    return dict(seconds=result.seconds if seconds is None else seconds, steps=result.steps,
+                nfe=result.nfe, segments=result.curve.num_segments, max_error_tol=result.max_error / tol,
+                converged=result.converged, reason=result.reason)
+
+
+def run_case(spec: str) -> dict:
+    """One case in this process: ``"points:10000"``, ``"segments:1000:reference"``,
+    ``"ph:example1"``, ``"ph:line:10000"``."""
+    import arcsplines
+    import phsplines
+    from .helix import helix_points
+    parts = spec.split(":")
+    series = parts[0]
+    reference = parts[-1] == "reference"
+    if series == "ph":
+        from . import ph_examples
+        if parts[1] == "example1":
+            ph_examples.example1()  # warm-up
+            result = ph_examples.example1()[0]
+            row = _row(result, 1.0)
+            row.pop("max_error_tol")
+            row["max_error"] = result.max_error
+            points = 60
+        else:
+            import evolution
+            start, points = parts[1], int(parts[2])
+            data = ph_examples.winding_curve(points)
+            tol = 1e-3 * evolution.extent(data)
+            phsplines.fit(ph_examples.winding_curve(300), segments=50, tol=tol, initial=start, warn=False)
+            result = phsplines.fit(data, segments=50, tol=tol, initial=start, warn=False)
+            row = _row(result, tol)
+    else:
+        points = int(parts[1])
+        data, tol = _helix_case(series, points)
+        arcsplines.fit(helix_points(300), tol=1e-3 * arcsplines.bounding_box_diameter(helix_points(300)),
+                       warn=False, reference=reference)  # warm-up
+        result = arcsplines.fit(data, tol=tol, warn=False, reference=reference)
+        row = _row(result, tol)
+        row["pieces"] = len(result.pieces())
+        if not reference:
+            row["splprep_seconds"] = _splprep_seconds(data, tol)
+    row["points"] = points
+    row["peak_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+    return row
+
+
+def _in_subprocess(spec: str, timeout: float) -> dict:
+    command = [sys.executable, "-m", "experiments.bench_scaling", "--case", spec]
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return dict(failed=f"over {timeout:.0f} s")
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        return dict(failed=(done.stderr.strip().splitlines() or ["no output"])[-1])
+    return json.loads(lines[-1])
+
+
+def slope(sizes, seconds) -> float:
+    """Least-squares slope of log seconds on log size."""
+    x, y = np.log(np.asarray(sizes, float)), np.log(np.asarray(seconds, float))
+    return float(np.polyfit(x, y, 1)[0]) if len(x) >= 2 else float("nan")
+
+
+def main(argv=None):
+    p = common.parser(__doc__.splitlines()[0])
+    p.add_argument("--case", help="run one case in this process and print its row as JSON (internal)")
+    p.add_argument("--timeout", type=float, default=900.0, help="seconds per case (default 900)")
+    p.add_argument("--series", nargs="+", choices=list(SIZES), default=list(SIZES),
+                   help="which series to run (default: all)")
+    args = p.parse_args(argv)
+    if args.case:
+        print(json.dumps(run_case(args.case)))
+        return None
+    out = common.output_dir(args, "bench_scaling")
+    pick = 1 if args.quick else 0
+    table = {}
+    print(f"{'case':22s} {'points':>8s} {'segs':>6s} {'pieces':>6s} {'steps':>5s} {'nfe':>4s} {'time/s':>8s} "
+          f"{'peak GiB':>8s} {'max/tol':>7s} {'ref/s':>7s} {'ref/ours':>8s} {'splprep/s':>9s} {'ours/splprep':>12s}  target")
+    for series, sizes in SIZES.items():
+        if series not in args.series:
+            continue
+        for size in sizes[pick]:
+            key = f"{series}:{size}"
+            row = _in_subprocess(key, args.timeout)
+            if series != "ph" and "failed" not in row and size <= REFERENCE_MAX[series]:
+                ref = _in_subprocess(f"{key}:reference", args.timeout)
+                row["reference_seconds"] = ref.get("seconds")
+                row["reference_segments"] = ref.get("segments")
+                if ref.get("seconds"):
+                    row["reference_ratio"] = ref["seconds"] / row["seconds"]
+            if row.get("splprep_seconds"):
+                row["splprep_ratio"] = row["seconds"] / row["splprep_seconds"]
+            target = TARGETS.get(key)
+            if target and "failed" not in row:
+                row["target_seconds"], row["target_gib"] = target
+                row["target_met"] = row["seconds"] <= target[0] and (target[1] is None or row["peak_gib"] <= target[1])
+            table[key] = row
+            print(_line(key, row), flush=True)
+    fits = {}
+    for series, x_key in (("points", "points"), ("segments", "segments")):
+        rows = [r for k, r in table.items() if k.startswith(series + ":") and "failed" not in r]
+        fits[series] = slope([r[x_key] for r in rows], [r["seconds"] for r in rows])
+        big = [r for r in rows if r["points"] >= 10_000]
+        fits[series + " (>= 10^4 points)"] = slope([r[x_key] for r in big], [r["seconds"] for r in big])
+    for name, value in fits.items():
+        print(f"slope of log time on log {name.split()[0]}: {value:.2f}" + ("" if " " not in name else f" {name.split(' ', 1)[1]}"))
+    common.write_json(out / "bench_scaling.json", dict(cases=table, slopes=fits))
+    _plot(table, fits, out / "bench_scaling.png")
+    print(f"wrote {out / 'bench_scaling.json'}, bench_scaling.png")
+    return {k: {c: v for c, v in r.items() if not isinstance(v, (list, dict))} for k, r in table.items()}
+
+
+def _fmt(value, spec):
+    return format(value, spec) if isinstance(value, (int, float)) else "–"
+
+
+def _line(key, row) -> str:
+    if "failed" in row:
+        return f"{key:22s} failed: {row['failed']}"
+    target = ""
+    if "target_met" in row:
+        target = ("met" if row["target_met"] else "MISSED") + f" (≤ {row['target_seconds']:g} s"
+        target += f", ≤ {row['target_gib']:g} GiB)" if row["target_gib"] else ")"
+    error = row.get("max_error_tol", row.get("max_error"))
+    return (f"{key:22s} {row['points']:>8d} {row['segments']:>6d} {_fmt(row.get('pieces'), '>6d')} "
+            f"{row['steps']:>5d} {row['nfe']:>4d} {row['seconds']:>8.3f} {row['peak_gib']:>8.2f} "
+            f"{_fmt(error, '>7.3f')} {_fmt(row.get('reference_seconds'), '>7.2f')} "
+            f"{_fmt(row.get('reference_ratio'), '>8.1f')} {_fmt(row.get('splprep_seconds'), '>9.4f')} "
+            f"{_fmt(row.get('splprep_ratio'), '>12.1f')}  {target}"
+            + ("" if row["converged"] else f"  [{row['reason']}]"))
+
+
+def _plot(table, fits, path):
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, series, x_key, label in ((axes[0], "points", "points", "points (4-turn helix)"),
+                                     (axes[1], "segments", "segments", "segments (helices, 4 turns / 100 points)")):
+        rows = [r for k, r in table.items() if k.startswith(series + ":") and "failed" not in r]
+        if not rows:
+            continue
+        x = [r[x_key] for r in rows]
+        ax.loglog(x, [r["seconds"] for r in rows], "o-", color="tab:red", label=f"fit (slope {fits[series]:.2f})")
+        ref = [(r[x_key], r["reference_seconds"]) for r in rows if r.get("reference_seconds")]
+        if ref:
+            ax.loglog(*zip(*ref), "s--", color="grey", label="reference path")
+        spl = [(r[x_key], r["splprep_seconds"]) for r in rows if r.get("splprep_seconds")]
+        if spl:
+            ax.loglog(*zip(*spl), "^:", color="tab:green", label="splprep (one call)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("seconds")
+        ax.legend(fontsize=8)
+    fig.suptitle("Whole fits, 2-core CPU, float64, one thread", fontsize=9)
+    common.save(fig, path)
+
+
+if __name__ == "__main__":
+    main()

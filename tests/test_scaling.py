@@ -1,0 +1,141 @@
+"""The fast paths against their references: the grid search against testing every pair,
+pruned foot points against exhaustive ones, a fit of dense data on a subsample against
+all points, and the fast fit against the paper-faithful reference path."""
+
+import math
+
+import pytest
+import torch
+
+import arcsplines
+import evolution
+import phsplines
+from arcsplines._init import initial_spline
+from evolution._spatial import _FEW_PAIRS, candidate_pairs
+from experiments.helix import helix_points
+from experiments.paper_data import helix_turns_points
+
+F64 = torch.float64
+
+
+def _brute_pairs(points, probes, lo, hi):
+    upper = (points[:, None] - probes[None]).norm(dim=-1).min(1).values
+    gap = ((lo[None] - points[:, None]).clamp(min=0) + (points[:, None] - hi[None]).clamp(min=0)).norm(dim=-1)
+    return set(map(tuple, torch.nonzero(gap <= upper[:, None]).tolist()))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("case", ["plain", "big boxes", "far points"])
+def test_grid_search_finds_every_pair_that_testing_all_finds(dim, case):
+    g = torch.Generator().manual_seed(dim)
+    s = 300
+    th = torch.cumsum(torch.rand(s + 1, generator=g, dtype=F64) * 0.1, 0)
+    curve = torch.stack([torch.cos(th) * th, torch.sin(th) * th] + ([0.3 * th] if dim == 3 else []), 1)
+    lo = torch.minimum(curve[:-1], curve[1:]) - 0.01 * torch.rand(s, 1, generator=g, dtype=F64)
+    hi = torch.maximum(curve[:-1], curve[1:])
+    if case == "big boxes":
+        lo[5] -= 5
+        hi[7] += 5
+    points = curve[torch.randint(0, s, (2000,), generator=g)] + 0.05 * torch.randn(2000, dim, generator=g, dtype=F64)
+    if case == "far points":
+        points[:10] += 30
+    assert points.shape[0] * s > _FEW_PAIRS  # the grid path, not the all-pairs one
+    owner = torch.arange(s + 1).clamp(max=s - 1)
+    point, seg = candidate_pairs(points, curve, owner, lo, hi)
+    assert _brute_pairs(points, curve, lo, hi) <= set(zip(point.tolist(), seg.tolist()))
+    assert torch.equal(point[:2000], torch.arange(2000))
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_arc_foot_points_pruned_equal_exhaustive_with_many_segments(closed):
+    data = helix_turns_points(40, 1200)
+    family, s = initial_spline(data, 150, closed)
+    g = torch.Generator().manual_seed(1)
+    queries = data + 0.3 * torch.randn(data.shape, generator=g, dtype=F64)
+    queries[:5] += 20.0  # far from the curve: the exhaustive part of the search
+    fast = family.foot_points(s, queries)
+    assert torch.equal(fast, family.foot_points(s, queries, exhaustive=True))
+
+
+def test_ph_foot_points_pruned_equal_exhaustive_with_many_spans():
+    th = torch.linspace(0, 6 * math.pi, 3000, dtype=F64)
+    data = torch.stack([th * torch.cos(th), th * torch.sin(th)], 1)
+    result = phsplines.fit(data, segments=60, tol=None, max_steps=2, warn=False)
+    family, s = result.curve.family, result.curve.s.detach()
+    g = torch.Generator().manual_seed(2)
+    queries = data + 0.5 * torch.randn(data.shape, generator=g, dtype=F64)
+    torch.testing.assert_close(family.foot_points(s, queries), family.foot_points(s, queries, exhaustive=True),
+                               rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_polyline_distance_equals_testing_every_edge(closed):
+    g = torch.Generator().manual_seed(4)
+    th = torch.linspace(0, 6, 4000, dtype=F64)
+    vertices = torch.stack([torch.cos(th), torch.sin(th), 0.1 * th], 1) + 1e-3 * torch.randn(4000, 3, generator=g, dtype=F64)
+    queries = vertices[torch.randint(0, 4000, (3000,), generator=g)] + 0.02 * torch.randn(3000, 3, generator=g, dtype=F64)
+    queries[:3] += 5.0
+    a, b = vertices, torch.roll(vertices, -1, 0)
+    if not closed:
+        a, b = a[:-1], b[:-1]
+    edge = b - a
+    rel = queries[:, None] - a[None]
+    w = ((rel * edge).sum(-1) / (edge * edge).sum(-1)).clamp(0, 1)
+    brute = (rel - w[..., None] * edge).norm(dim=-1).min(1).values
+    torch.testing.assert_close(evolution.polyline_distance(queries, vertices, closed), brute, rtol=0, atol=1e-14)
+    hint = torch.randint(0, 4000, (3000,), generator=g)  # any vertex is a valid hint
+    torch.testing.assert_close(evolution.polyline_distance(queries, vertices, closed, hint), brute, rtol=0, atol=1e-14)
+
+
+def test_fast_and_reference_paths_reach_the_same_curve():
+    data = helix_points(400)
+    tol = 1e-3 * arcsplines.bounding_box_diameter(data)
+    fast = arcsplines.fit(data, tol=tol, warn=False)
+    reference = arcsplines.fit(data, tol=tol, warn=False, reference=True)
+    assert fast.converged and reference.converged
+    assert fast.segment_count == reference.segment_count
+    u = torch.linspace(*fast.curve.domain, 4001, dtype=F64)
+    with torch.no_grad():
+        gap = (fast.curve(u) - reference.curve(u)).norm(dim=1).max()
+    assert float(gap) < 1e-6 * tol
+    torch.testing.assert_close(fast.distances, reference.distances, rtol=0, atol=1e-9 * tol)
+
+
+def test_dense_data_are_fitted_on_a_subsample_and_judged_on_every_point():
+    data = helix_points(20_000)
+    tol = 1e-3 * arcsplines.bounding_box_diameter(data)
+    result = arcsplines.fit(data, tol=tol, warn=False)
+    assert result.converged and result.distances.shape == (20_000,)
+    assert any(r.event == "data" for r in result.history)
+    # The reported errors are those of every point, measured independently.
+    family, s = result.curve.family, result.curve.s.detach()
+    t = family.foot_points(s, data, exhaustive=True)
+    measured = (family.points(s, t) - data).norm(dim=1)
+    torch.testing.assert_close(result.distances, measured, rtol=0, atol=1e-12)
+    assert float(measured.max()) <= tol
+    # The count follows the curve, not the sampling: the same as from 2,000 of its points.
+    sparse = arcsplines.fit(helix_points(2_000), tol=tol, warn=False)
+    assert abs(result.segment_count - sparse.segment_count) <= 3
+
+
+def test_thinning_goes_denser_for_fine_features_and_not_for_noise():
+    data = helix_turns_points(100, 2_500 * 4)  # 100 turns: 100 points per turn
+    tol = 1e-3 * arcsplines.bounding_box_diameter(helix_points(100))
+    index, runs = evolution.thinned_runs(data, tol, False, None, max_points=1000)
+    assert index.shape[0] > 1000  # ten points per turn do not resolve the helix
+    assert float((runs.stop - runs.start).to(F64).median()) >= 8
+    g = torch.Generator().manual_seed(0)
+    noisy = helix_points(20_000) + 0.01 * torch.randn(20_000, 3, generator=g, dtype=F64)
+    index, runs = evolution.thinned_runs(noisy, 1e-3, False, None, max_points=1000)
+    assert runs.noisy and index.shape[0] < 20_000
+
+
+def test_bench_scaling_quick_writes_its_table(tmp_path):
+    from experiments import bench_scaling
+    table = bench_scaling.main(["--quick", "--out", str(tmp_path)])
+    assert (tmp_path / "bench_scaling" / "bench_scaling.json").exists()
+    assert {"points:500", "segments:300", "ph:example1"} <= set(table)
+    for key, row in table.items():
+        assert "failed" not in row, (key, row)
+        assert row["seconds"] > 0 and row["peak_gib"] > 0
+    assert table["points:500"]["reference_segments"] == table["points:500"]["segments"]
