@@ -35,8 +35,9 @@ STALLED_GROWTH = 0.1
 
 #: A coarsening trial whose curve, right after the removal, misses some data point by
 #: more than this many tolerances is rejected without re-evolving: a few steps do not
-#: bring such a curve back (on the bench none did), and the trial's steps were most of
-#: the cost of a fit.
+#: bring such a curve back (the 10,000-point helix's trials started 150-200 tol off and
+#: none recovered, at most of the fit's cost), while at 10 tol the traced outline lost 11
+#: pieces to removals that re-evolving would have kept.
 COARSEN_REACH = 30.0
 
 
@@ -120,7 +121,8 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
             break
         errors_at_refinement.append((result.max_error, result.family.num_segments))
         if refinement == "bulk" and len(errors_at_refinement) > STALLED_ROUNDS:
-            (error_then, count_then), (error_now, count_now) = errors_at_refinement[-1 - STALLED_ROUNDS], errors_at_refinement[-1]
+            error_then, count_then = errors_at_refinement[-1 - STALLED_ROUNDS]
+            error_now, count_now = errors_at_refinement[-1]
             stalled = error_now > 0.99 * error_then and count_now >= (1 + STALLED_GROWTH) * count_then
         else:
             stalled = False
