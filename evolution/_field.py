@@ -112,8 +112,7 @@ class GaussNewtonField(nn.Module):
         curve ``s`` of ``family`` (default: the field's), without the rest of an
         evaluation."""
         family = self.family if family is None else family
-        t = family.foot_points(s, self.data, exhaustive=True) if self.exhaustive_search \
-            else family.foot_points(s, self.data)
+        t = family.foot_points(s, self.data, exhaustive=self.exhaustive_search)
         return t, (family.points(s, t) - self.data).norm(dim=1)
 
     def forward(self, tau: Tensor, s: Tensor) -> Tensor:
@@ -125,8 +124,7 @@ class GaussNewtonField(nn.Module):
         """Foot points, residuals and ṡ at ``s: (P,)``."""
         family, data = self.family, self.data
         m = data.shape[0]
-        t = family.foot_points(s, data, exhaustive=True) if self.exhaustive_search \
-            else family.foot_points(s, data)
+        t = family.foot_points(s, data, exhaustive=self.exhaustive_search)
         end = family.end_mask(t)
         weight = torch.where(end, self.end_weight, self.normal_weight)
         if self.point_weights is not None:
