@@ -96,6 +96,61 @@ class ArcSplineFamily(ShapeFamily):
         return (blocks[:, :d], blocks[:, d], blocks[:, d + 1], blocks[:, d + 2:q],
                 blocks[: self.num_biarcs, q])
 
+    def translate(self, s: Tensor, offset: Tensor) -> Tensor:
+        """Moves the chord midpoints ``m``; all else is relative to them."""
+        m, h, k, w, ell = self.split(s)
+        return self.join(m + offset.to(m), h, k, w, ell)
+
+    def with_ends(self, s: Tensor, start: Tensor | None = None, end: Tensor | None = None):
+        """The open curve with its first point moved exactly to ``start (d,)`` and its
+        last to ``end (d,)``: the first (last) primary arc becomes the arc from ``start``
+        to its old end point (from its old start point to ``end``) with the old tangent
+        there, so that the rest of the curve, biarcs included, is unchanged.  Returns
+        ``(family, s)``."""
+        if self.closed:
+            raise ValueError("a closed curve has no ends")
+        if self.primaries == 1:
+            # One arc: the arc through the new ends and the old middle point.
+            from ._init import three_point_arcs
+
+            lo, hi = self.domain
+            old = self.points(s, torch.tensor([lo, 0.5 * (lo + hi), hi], dtype=s.dtype, device=s.device))
+            first = old[0] if start is None else torch.as_tensor(start).to(s)
+            last = old[2] if end is None else torch.as_tensor(end).to(s)
+            m, h, k, frames = three_point_arcs(first[None], old[1][None], last[None])
+            family = self.with_frames(frames)
+            return family, family.join(m, h, k, s.new_zeros(1, self.q - self.dim - 2), s.new_zeros(0))
+        m, h, k, w, ell = self.split(s)
+        a, c, b, _ = geo.primary_controls(m, h, k, w, self.frames)
+        m, h, k, w, frames = m.clone(), h.clone(), k.clone(), w.clone(), self.frames.clone()
+        for i, new_point, kept, control in ((0, start, b[0], c[0]), (self.primaries - 1, end, a[-1], c[-1])):
+            if new_point is None:
+                continue
+            new_point = torch.as_tensor(new_point).to(s)
+            tangent = geo._unit(control - kept)      # at the kept end, into the arc
+            chord = new_point - kept
+            along = geo._dot(tangent, chord)
+            # The control point lies on the kept end's tangent line and on the chord's
+            # perpendicular bisector.
+            reach = geo._dot(chord, chord) / (2 * along) if float(along) > 0 else torch.zeros_like(along)
+            control_new = kept + reach * tangent
+            a_new, b_new = (new_point, kept) if i == 0 else (kept, new_point)
+            mid = 0.5 * (a_new + b_new)
+            e1 = geo._unit(a_new - b_new)
+            lift = control_new - mid
+            if self.dim == 2:
+                e2 = geo.perp2(e1)
+                k[i] = geo._dot(lift, e2)
+            else:
+                e2 = geo._unit(lift) if float(lift.norm()) > 0 else geo.any_perpendicular(e1[None])[0]
+                k[i] = lift.norm()
+            m[i] = mid
+            h[i] = (0.5 * (a_new - b_new).norm()).sqrt()
+            w[i] = 0.0
+            frames[i] = geo.frame_from_axes(e1, e2)
+        family = self.with_frames(frames)
+        return family, family.join(m, h, k, w, ell)
+
     def join(self, m: Tensor, h: Tensor, k: Tensor, w: Tensor, ell: Tensor) -> Tensor:
         """Inverse of :meth:`split`."""
         n = self.primaries

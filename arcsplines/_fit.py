@@ -8,21 +8,26 @@ import warnings
 import torch
 
 import evolution
-from evolution import FitResult, GaussNewtonField, Stopping
+from evolution import OUTLIER_REACH, FitResult, GaussNewtonField, Stopping
+from evolution._robust import check_loss
 
 from ._init import initial_spline, spline_from_runs
-from ._merge import merge_biarcs
+from ._merge import merge_biarcs, straighten_primaries
 from ._module import ArcSpline
 
-__all__ = ["PAPER_METHOD", "bounding_box_diameter", "fit"]
+__all__ = ["MINIMAX_STEPS", "PAPER_METHOD", "bounding_box_diameter", "fit"]
 
 _AUTO = "auto"
+
+#: Linear programs of the minimax polish per stable curve that misses the tolerance
+#: narrowly (most converge in 3-10).
+MINIMAX_STEPS = 20
 
 #: The settings of the circular-spline paper's method beside its start (``primary_arcs``):
 #: three arcs per refinement round, no coarsening, merging, reweighting, line search or
 #: adaptive damping, and stability judged on the mean error alone.
 PAPER_METHOD = dict(refinement="paper", coarsen=False, merge=False, minimax_rounds=0,
-                    line_search=False, adaptive_damping=False, patience=None)
+                    minimax_steps=0, line_search=False, adaptive_damping=False, patience=None)
 
 
 def bounding_box_diameter(points) -> float:
@@ -34,11 +39,12 @@ def bounding_box_diameter(points) -> float:
 def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = None,
         corners: bool | None = None, corner_angle: float = evolution.CORNER_ANGLE,
         refinement: str = "bulk", coarsen: bool = True, merge: bool = True,
-        minimax_rounds: int = 0, line_search: bool = True, adaptive_damping: bool = True,
+        minimax_rounds: int = 0, minimax_steps: int = MINIMAX_STEPS, line_search: bool = True, adaptive_damping: bool = True,
         criterion: str = "max", max_steps: int = 500, method: str = evolution.EXPLICIT,
         max_move=_AUTO, damping: float = 1e-6, pin_ends: float = 1.0, refine: bool = True,
         stall: float = 1e-3, patience: int | None = None, solver: str = "auto", thin_points: int | None = evolution.THIN_POINTS,
-        reference: bool = False, warn: bool = True, **evolve_options) -> FitResult:
+        reference: bool = False, loss: str = "l2", loss_scale: float | None = None,
+        warn: bool = True, **evolve_options) -> FitResult:
     """Fit a G1 circular arc spline to ordered points, to a tolerance, with few pieces.
 
     The initial curve follows the data's shape: the data are split into the longest runs
@@ -77,6 +83,10 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         minimax_rounds: Lawson reweighting rounds before a refinement (0, the default:
             off; on the bench it changed no count, and from a least-squares fit that
             misses the tolerance it raised the largest error instead of lowering it).
+        minimax_steps: where a stable curve misses the tolerance by less than twice, up
+            to this many linear programs move it towards the smallest largest error of its
+            topology before more segments are added, and in each coarsening trial
+            (:func:`evolution.minimax_polish`); 0: off.
         line_search: halve explicit steps that do not lower the sum of squared errors
             (the paper's Euler steps may raise it; on staircase or noisy data they
             wandered far from the data).
@@ -105,6 +115,13 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         reference: the paper-faithful reference path, for checking the fast one: every
             segment tested for every foot point, dense normal equations, all points
             throughout (``thin_points=None``).  Slow: O(M · S) per step.
+        loss: ``"l2"`` (least squares: every point counts, the default), ``"huber"`` or
+            ``"tukey"``: a robust fit (:mod:`evolution._robust`).  Points farther than
+            ``loss_scale`` from the curve are outliers (``FitResult.outliers``): Tukey's
+            loss gives them no pull, Huber's a bounded one, the start is taken from the
+            points that do not stand off their neighbours
+            (:func:`evolution.suspect_points`), and the tolerance is judged on the rest.
+        loss_scale: the loss's scale c in data units; default ``OUTLIER_REACH`` (3) × tol.
         warn: warn when the tolerance is not met, or when the curve strays from the
             data farther than a sound fit could (``FitResult.stray``).
         evolve_options: passed to :func:`evolution.evolve`: ``options``, ``rtol``, ``atol``
@@ -119,6 +136,7 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     Raises:
         ValueError: bad points (shape, NaN, too few), or bad settings.
     """
+    arguments = {k: v for k, v in locals().items() if k not in ("points", "evolve_options")}
     started = time.perf_counter()
     data = evolution.as_points(points, dims=(2, 3), min_points=3)
     size = evolution.extent(data)
@@ -129,20 +147,44 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     tol = 1e-3 * size if tol is None else float(tol)
     if not tol > 0:
         raise ValueError(f"tol must be positive, got {tol}")
+    if warn:
+        evolution.warn_if_below_resolution(data, tol, "arcsplines.fit")
+    if check_loss(loss) != "l2" and loss_scale is None:
+        scale = OUTLIER_REACH * tol
+
+        def fit_points(inliers):
+            options = dict(arguments, tol=tol, loss_scale=scale, warn=False)
+            return fit(inliers, **options, **evolve_options)
+
+        return evolution.fit_robust(data, tol, closed, fit_points, scale, "arcsplines.fit", warn,
+                                    started)
     if primary_arcs is not None and corners:
         raise ValueError("corners need the start from the data's shape (primary_arcs=None)")
     if reference:
         solver, thin_points = "dense", None
+    # Fitted about the first point, moved back at the end: far from the origin the
+    # coordinates keep fewer digits of the shape.  (A data point rather than the mean:
+    # data translated by an exactly representable offset then give the same centred
+    # data, bit for bit.)
+    centre = data[0].clone()
+    data = data - centre
+
+    def moved(result: FitResult) -> FitResult:
+        result.curve = result.curve.translated(centre)
+        return result
+
     settings = dict(criterion=criterion, max_steps=max_steps, method=method,
                     max_move=0.05 * size if max_move == _AUTO else max_move, damping=damping,
                     pin_ends=pin_ends, refine=refine, refinement=refinement, coarsen=coarsen,
                     merge=merge, line_search=line_search, adaptive_damping=adaptive_damping,
-                    minimax_rounds=minimax_rounds, stall=stall, patience=patience, solver=solver,
-                    thin_points=thin_points, exhaustive_search=bool(reference), **evolve_options)
+                    minimax_rounds=minimax_rounds, minimax_steps=minimax_steps, stall=stall,
+                    patience=patience, solver=solver, thin_points=thin_points,
+                    exhaustive_search=bool(reference), loss=loss, loss_scale=loss_scale,
+                    **evolve_options)
     if primary_arcs is not None:
         primaries = int(primary_arcs)
         family, s = initial_spline(data, primaries, closed)
-        return _evolve(data, family, s, tol, started, warn, settings)
+        return moved(_evolve(data, family, s, tol, started, warn, settings))
     index, runs = evolution.thinned_runs(data, tol, closed, corner_angle if corners is not False else None,
                                          thin_points)
     if runs.noisy and warn:
@@ -153,11 +195,11 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     if corner_points:
         def piece(points):
             return _fit_open_piece(points, tol, settings)
-        return evolution.fit_with_corners(data, corner_points, closed, piece, tol,
-                                          "arcsplines.fit", warn, started)
+        return moved(evolution.fit_with_corners(data, corner_points, closed, piece, tol,
+                                                "arcsplines.fit", warn, started))
     sub = data[index]
     family, s = spline_from_runs(_run_sequence(sub, runs), runs, closed)
-    return _evolve(sub, family, s, tol, started, warn, settings, full=data)
+    return moved(_evolve(sub, family, s, tol, started, warn, settings, full=data))
 
 
 def _run_sequence(data, runs):
@@ -182,15 +224,22 @@ def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResu
     the result on ``full`` and evolve on against it if the tolerance fails there."""
     settings = dict(settings)
     settings.pop("thin_points", None)
+    loss, scale = settings.pop("loss"), settings.pop("loss_scale")
+    robust = loss != "l2"
     field = GaussNewtonField(family, data, damping=settings.pop("damping"),
                              pin_ends=settings.pop("pin_ends"), solver=settings.pop("solver"),
-                             exhaustive_search=settings.pop("exhaustive_search"))
+                             exhaustive_search=settings.pop("exhaustive_search"), loss=loss,
+                             loss_scale=scale if robust else None)
     stopping = Stopping(tol=tol, criterion=settings.pop("criterion"), stall=settings.pop("stall"),
-                        max_steps=settings.pop("max_steps"), patience=settings.pop("patience"))
+                        max_steps=settings.pop("max_steps"), patience=settings.pop("patience"),
+                        outlier_distance=scale if robust else None)
     merge = settings.pop("merge")
     result = evolution.fit(field, s, stopping=stopping, **settings)
     if merge and result.converged and stopping.criterion == "max":
-        s_merged = merge_biarcs(result.family, result.s, data, tol, evolution.extent(data))
+        # A robust fit's outliers (beyond its loss scale) do not hold back a merge.
+        kept = data[result.distances <= scale] if robust else data
+        s_merged = straighten_primaries(result.family, result.s, kept, tol)
+        s_merged = merge_biarcs(result.family, s_merged, kept, tol, evolution.extent(data))
         if not torch.equal(s_merged, result.s):
             result.s = s_merged
             result.t = result.family.foot_points(s_merged, data)

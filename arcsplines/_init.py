@@ -95,7 +95,7 @@ def initial_spline(data: Tensor, primaries: int, closed: bool = False):
     m, h, k, frames = three_point_arcs(starts, sub[1::6][:primaries], sub[2::6][:primaries])
     family = ArcSplineFamily(frames, closed)
     w = m.new_zeros(primaries, family.q - family.dim - 2)
-    ctl_a, ctl_c, ctl_b, _ = geo.primary_controls(m, h, k, w, frames)
+    ctl_a, ctl_c, ctl_b, ctl_w = geo.primary_controls(m, h, k, w, frames)
     nb = family.num_biarcs
     nxt = torch.arange(1, nb + 1, device=data.device) % primaries
     ell = geo.initial_biarc_length(ctl_b[:nb], ctl_c[:nb], ctl_a[nxt], ctl_c[nxt])
@@ -152,18 +152,19 @@ def _target_points(runs, data_seq: Tensor, pieces: list[tuple[int, int]]):
 
 
 def _padded(runs, closed: bool) -> list[tuple[int, int]]:
-    """``(run, parts)``: the runs, the longest cut in two until the count of target arcs
-    suits an arc spline (≡ 1 mod 3 open, ≡ 0 mod 3 and at least 3 closed)."""
+    """``(run, parts)``: the runs, the one with the most points per part cut once more
+    until the count of target arcs suits an arc spline (≡ 1 mod 3 open, ≡ 0 mod 3 and
+    at least 3 closed).  Points, not lengths, decide, so that the choice does not depend
+    on the data's scale; and an arc cut in two stays on its circle (one piece), where a
+    line cut in two may end up as a biarc between its neighbours."""
     parts = [1] * len(runs)
-    length = [float(runs.radius[r] * runs.sweep[r]) if bool(torch.isfinite(runs.radius[r])) else 0.0
-              for r in range(len(runs))]
-    seq_len = [float(runs.stop[r] - runs.start[r]) for r in range(len(runs))]
+    points = [int(runs.stop[r] - runs.start[r]) for r in range(len(runs))]
 
     def fits(count):
         return count % 3 == 0 and count >= 3 if closed else count % 3 == 1
 
     while not fits(sum(parts)):
-        r = max(range(len(runs)), key=lambda i: (seq_len[i] + length[i]) / (parts[i] + 1))
+        r = max(range(len(runs)), key=lambda i: points[i] / (parts[i] + 1))
         parts[r] += 1
     return list(enumerate(parts))
 
@@ -173,10 +174,14 @@ _ELL_FACTORS = 2.0 ** torch.linspace(-5, 5, 41)
 _SEARCH_POINTS = 256
 
 
-def _best_biarc_lengths(data_seq: Tensor, spans, b, c, a_next, c_next, guess) -> Tensor:
+def _best_biarc_lengths(data_seq: Tensor, spans, before, after, guess) -> Tensor:
     """For each biarc ``(B,)``, the ℓ among multiples of ``guess`` whose biarc lies
     closest (in the largest distance) to the data points ``data_seq[lo..hi]`` it spans;
-    ℓ that give invalid arcs (no positive ℓ̂, or sweeps past 240°) are skipped."""
+    ℓ that give invalid arcs (no positive ℓ̂, or sweeps past 240°) are skipped.
+
+    ``before`` and ``after`` are the controls ``(a, c, b, w)`` of the primary arcs the
+    biarcs join; a point of the span nearer to them than to the biarc is theirs (the
+    spans of runs cut into equal parts hold a point or so of their neighbours)."""
     from ._family import MIN_WEIGHT
 
     count = len(spans)
@@ -187,6 +192,7 @@ def _best_biarc_lengths(data_seq: Tensor, spans, b, c, a_next, c_next, guess) ->
     ell = torch.cat([guess[:, None] * factors, guess[:, None]], 1)             # (B, K)
     k = ell.shape[1]
     ex = lambda x: x[:, None].expand(count, k, *x.shape[1:])
+    b, c, a_next, c_next = before[2], before[1], after[0], after[1]
     big_a, joint, big_c, lhat, w1, w2 = geo.biarc_controls(ex(b), ex(c), ex(a_next), ex(c_next), ell)
     q = pts[:, None]                                                           # (B, 1, L, d)
 
@@ -196,6 +202,8 @@ def _best_biarc_lengths(data_seq: Tensor, spans, b, c, a_next, c_next, guess) ->
         return (geo.evaluate(a, cc, bb, w, u) - q).norm(dim=-1)
 
     dist = torch.minimum(distance(ex(b), big_a, joint, w1), distance(joint, big_c, ex(a_next), w2))
+    for arc in (before, after):
+        dist = torch.minimum(dist, distance(*(ex(x) for x in arc)))
     score = dist.max(-1).values
     valid = (torch.isfinite(score) & (ell > 0) & (lhat > 0) & (w1 > MIN_WEIGHT) & (w2 > MIN_WEIGHT))
     score = torch.where(valid, score, torch.full_like(score, torch.inf))
@@ -229,12 +237,14 @@ def spline_from_runs(data_seq: Tensor, runs, closed: bool = False):
     m, h, k, frames = three_point_arcs(starts[prim], middles[prim], ends[prim])
     family = ArcSplineFamily(frames, closed)
     w = m.new_zeros(prim.shape[0], family.q - family.dim - 2)
-    ctl_a, ctl_c, ctl_b, _ = geo.primary_controls(m, h, k, w, frames)
+    ctl_a, ctl_c, ctl_b, ctl_w = geo.primary_controls(m, h, k, w, frames)
     nb = family.num_biarcs
     nxt = torch.arange(1, nb + 1, device=starts.device) % family.primaries
     ell = geo.biarc_length_through(ctl_b[:nb], ctl_c[:nb], ctl_a[nxt], ctl_c[nxt],
                                    ends[prim[:nb] + 1])
     if nb:
         spans = [(ranges[3 * i + 1][0], ranges[3 * i + 2][1]) for i in range(nb)]
-        ell = _best_biarc_lengths(data_seq, spans, ctl_b[:nb], ctl_c[:nb], ctl_a[nxt], ctl_c[nxt], ell)
+        before = tuple(x[:nb] for x in (ctl_a, ctl_c, ctl_b, ctl_w))
+        after = tuple(x[nxt] for x in (ctl_a, ctl_c, ctl_b, ctl_w))
+        ell = _best_biarc_lengths(data_seq, spans, before, after, ell)
     return family, family.join(m, h, k, w, ell)

@@ -5,6 +5,9 @@ first arc continues primary ``i``'s circle (or line), for another its second arc
 continues primary ``i + 1``'s; a writer then emits the two as one piece.  :func:`merge_biarcs`
 moves each biarc's ℓ to one of those values where every data point stays within the
 tolerance, and leaves the rest of the curve as it is.
+
+Straight runs: :func:`straighten_primaries` makes nearly straight primary arcs exact
+lines, and :func:`merge_biarcs` nearly straight biarc arcs, where the tolerance holds.
 """
 
 from __future__ import annotations
@@ -15,10 +18,16 @@ from torch import Tensor
 from . import _geometry as geo
 from ._family import MIN_WEIGHT, ArcSplineFamily
 
-__all__ = ["continuing_lengths", "merge_biarcs"]
+__all__ = ["STRAIGHT_SAGITTA", "continuing_lengths", "merge_biarcs", "segment_sagittas",
+           "straight_lengths", "straighten_primaries"]
 
 _GRID = 2.0 ** torch.linspace(-10, 10, 201)
 _BISECTIONS = 60
+
+#: Arcs that lie within this fraction of the tolerance of their chords are made exact
+#: lines where the tolerance still holds (a straight run is a line, not an arc of radius
+#: 10⁷ that a least-squares fit left slightly bent).
+STRAIGHT_SAGITTA = 0.1
 
 
 def _signed_offset(p: Tensor, centre: Tensor, radius: Tensor, normal: Tensor, line_point: Tensor,
@@ -42,80 +51,179 @@ def _signed_offset(p: Tensor, centre: Tensor, radius: Tensor, normal: Tensor, li
     return torch.where(is_line, line, circle)
 
 
+def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Tensor:
+    """For each biarc ``(n_biarcs,)``, the ℓ nearest its current one for which its joint
+    lies on a target circle or line; NaN where there is none.  A target through the
+    biarc's start (end) with its tangent there then holds the biarc's first (second) arc.
+
+    ``targets = (centre, radius, normal, line_point, line_dir, is_line)``, one target per
+    biarc (``(n_biarcs, d)`` and ``(n_biarcs,)`` tensors)."""
+    m, h, k, w, ell = family.split(s)
+    nb = family.num_biarcs
+    a, c, b, _ = geo.primary_controls(m, h, k, w, family.frames)
+    nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
+    grid = ell[:, None] * _GRID.to(s)                                          # (B, G)
+    circ = targets
+
+    def expand(x, shape):
+        return x.reshape(x.shape[0], *([1] * (len(shape) - 1)), *x.shape[1:]).expand(*shape, *x.shape[1:])
+
+    def g(lengths):
+        shape = lengths.shape
+        args = [expand(x, shape) for x in (b[:nb], c[:nb], a[nxt], c[nxt])]
+        _, joint, _, lhat, w1, w2 = geo.biarc_controls(*args, lengths)
+        ok = (lhat > 0) & (w1 > MIN_WEIGHT) & (w2 > MIN_WEIGHT) & torch.isfinite(lhat)
+        return _signed_offset(joint, *(expand(x, shape) for x in circ)), ok
+
+    values, ok = g(grid)
+    change = (torch.sign(values[:, :-1]) * torch.sign(values[:, 1:]) <= 0) & ok[:, :-1] & ok[:, 1:]
+    # The root nearest the current ℓ (grid centre).
+    centre_index = grid.shape[1] // 2
+    distance = (torch.arange(grid.shape[1] - 1, device=s.device) - centre_index).abs()
+    distance = torch.where(change, distance, torch.full_like(distance, 10 ** 6))
+    best = distance.argmin(1)
+    found = distance.gather(1, best[:, None])[:, 0] < 10 ** 6
+    lo = grid.gather(1, best[:, None])[:, 0]
+    hi = grid.gather(1, (best + 1)[:, None])[:, 0]
+    g_lo = g(lo)[0]
+    for _ in range(_BISECTIONS):
+        mid_l = 0.5 * (lo + hi)
+        g_mid = g(mid_l)[0]
+        same = torch.sign(g_mid) == torch.sign(g_lo)
+        lo = torch.where(same, mid_l, lo)
+        g_lo = torch.where(same, g_mid, g_lo)
+        hi = torch.where(same, hi, mid_l)
+    root = 0.5 * (lo + hi)
+    residual, valid = g(root)
+    good = found & valid & (residual.abs() <= 1e-10 * size)
+    return torch.where(good, root, torch.full_like(root, float("nan")))
+
+
 def continuing_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[Tensor, Tensor]:
     """For each biarc ``(n_biarcs,)``: the ℓ for which its first arc lies on the circle
     (or line) of the primary arc before it, and the ℓ for which its second arc lies on
     that of the primary after it; NaN where there is none (in space, where the biarc's
     plane is not the primary's).  Of several, the one nearest the current ℓ."""
-    m, h, k, w, ell = family.split(s)
     nb = family.num_biarcs
     if nb == 0:
         return s.new_zeros(0), s.new_zeros(0)
+    m, h, k, w, _ = family.split(s)
     a, c, b, wt = geo.primary_controls(m, h, k, w, family.frames)
     mid, ex, ey, half, sin_phi = geo.arc_frame(a, c, b, wt)
     is_line = sin_phi <= 1e-12
     radius = half / sin_phi.clamp(min=1e-300)
     centre = mid - ey * (radius * wt)[:, None]
-    if family.dim == 3:
-        normal = geo._unit(geo.cross(ex, ey))
-    else:
-        normal = torch.zeros_like(ex)
+    normal = geo._unit(geo.cross(ex, ey)) if family.dim == 3 else torch.zeros_like(ex)
     nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
-    grid = ell[:, None] * _GRID.to(s)                                          # (B, G)
+    out = []
+    for idx in (torch.arange(nb, device=s.device), nxt):
+        out.append(_biarc_roots(family, s, (centre[idx], radius[idx], normal[idx], a[idx],
+                                            ex[idx], is_line[idx]), size))
+    return out[0], out[1]
 
-    def joint(lengths, shape):
-        args = [x[:nb] for x in (b, c)] + [x[nxt] for x in (a, c)]
-        args = [x.reshape(x.shape[0], *([1] * (len(shape) - 1)), x.shape[-1]).expand(*shape, x.shape[-1])
-                for x in args]
-        out = geo.biarc_controls(*args, lengths)
-        return out[1], out[3], out[4], out[5]
 
-    results = []
-    for side, pick in (("first", slice(None, nb)), ("second", nxt)):
-        idx = torch.arange(family.primaries, device=s.device)[pick]
-        circ = (centre[idx], radius[idx], normal[idx], a[idx], ex[idx], is_line[idx])
+def straight_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[Tensor, Tensor]:
+    """For each biarc ``(n_biarcs,)``: the ℓ for which its first arc is a straight line
+    (along the tangent it starts with), and the ℓ for which its second arc is; NaN where
+    there is none.  Planar curves only (in space a line through the joint is two
+    conditions on one ℓ): NaN for d = 3."""
+    nb = family.num_biarcs
+    nan = s.new_full((nb,), float("nan"))
+    if nb == 0 or family.dim == 3:
+        return nan, nan.clone()
+    m, h, k, w, _ = family.split(s)
+    a, c, b, _ = geo.primary_controls(m, h, k, w, family.frames)
+    nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
+    unused = s.new_zeros(nb)
+    line = torch.ones(nb, dtype=torch.bool, device=s.device)
+    out = []
+    for point, direction in ((b[:nb], geo._unit(b[:nb] - c[:nb])),
+                             (a[nxt], geo._unit(c[nxt] - a[nxt]))):
+        out.append(_biarc_roots(family, s, (point, unused, torch.zeros_like(point), point,
+                                            direction, line), size))
+    return out[0], out[1]
 
-        def g(lengths):
-            j, lhat, w1, w2 = joint(lengths, lengths.shape)
-            shape = lengths.shape
-            e = [x.reshape(x.shape[0], *([1] * (len(shape) - 1)), *x.shape[1:]).expand(*shape, *x.shape[1:])
-                 for x in circ]
-            ok = (lhat > 0) & (w1 > MIN_WEIGHT) & (w2 > MIN_WEIGHT) & torch.isfinite(lhat)
-            return _signed_offset(j, *e), ok
 
-        values, ok = g(grid)
-        change = (torch.sign(values[:, :-1]) * torch.sign(values[:, 1:]) <= 0) & ok[:, :-1] & ok[:, 1:]
-        # The root nearest the current ℓ (grid centre).
-        centre_index = grid.shape[1] // 2
-        distance = (torch.arange(grid.shape[1] - 1, device=s.device) - centre_index).abs()
-        distance = torch.where(change, distance, torch.full_like(distance, 10 ** 6))
-        best = distance.argmin(1)
-        found = distance.gather(1, best[:, None])[:, 0] < 10 ** 6
-        lo = grid.gather(1, best[:, None])[:, 0]
-        hi = grid.gather(1, (best + 1)[:, None])[:, 0]
-        g_lo = g(lo)[0]
-        for _ in range(_BISECTIONS):
-            mid_l = 0.5 * (lo + hi)
-            g_mid = g(mid_l)[0]
-            same = torch.sign(g_mid) == torch.sign(g_lo)
-            lo = torch.where(same, mid_l, lo)
-            g_lo = torch.where(same, g_mid, g_lo)
-            hi = torch.where(same, hi, mid_l)
-        root = 0.5 * (lo + hi)
-        residual, valid = g(root)
-        good = found & valid & (residual.abs() <= 1e-10 * size)
-        results.append(torch.where(good, root, torch.full_like(root, float("nan"))))
-    return results[0], results[1]
+def segment_sagittas(family: ArcSplineFamily, s: Tensor) -> Tensor:
+    """Largest distance of each segment ``(S,)`` from its chord: ``c_h tan(φ / 2)``."""
+    ctl = family.controls(s)
+    _, _, _, half, sin_phi = geo.arc_frame(ctl.a, ctl.c, ctl.b, ctl.w)
+    phi = torch.atan2(sin_phi, ctl.w)
+    return half * torch.tan(0.5 * phi)
+
+
+def _keep_within(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
+                 candidates: Tensor, apply, owners) -> tuple[Tensor, Tensor]:
+    """Apply the changes ``candidates (C,)`` together (``apply(s, mask) -> s``); where a
+    data point then lies beyond ``tol``, take back the changes that ``owners(segments)``
+    charges with it, and try the rest again, until none is.
+
+    Returns:
+        the new ``s`` and the mask ``(C,)`` of the changes kept."""
+    trial_ok = candidates.clone()
+    while bool(trial_ok.any()):
+        trial = apply(s, trial_ok)
+        if not family.is_valid(trial):
+            bad = trial_ok.clone()
+        else:
+            t = family.foot_points(trial, data)
+            dist = (family.points(trial, t) - data).norm(dim=1)
+            over = family.segment_index(t)[dist > tol]
+            charged = owners(over)
+            bad = torch.zeros_like(trial_ok)
+            bad[charged[(charged >= 0) & (charged < bad.shape[0])]] = True
+            bad &= trial_ok
+        if not bool(bad.any()):
+            return trial, trial_ok
+        if bool((bad == trial_ok).all()) and int(trial_ok.sum()) == 1:
+            break
+        trial_ok &= ~bad
+    return s, torch.zeros_like(candidates)
+
+
+def straighten_primaries(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
+                         sagitta: float = STRAIGHT_SAGITTA) -> Tensor:
+    """Make primary arcs that lie within ``sagitta · tol`` of their chords exact lines
+    (k = 0: the same end points, the tangent along the chord; the biarcs beside them
+    follow), wherever every data point stays within ``tol`` of the curve.
+
+    A least-squares fit leaves the straight runs of an outline slightly bent (its
+    neighbours' residuals pull on them), and a writer should emit a line there, not an arc
+    of radius 10⁷; a line primary also lets its biarcs continue it (:func:`merge_biarcs`).
+
+    Returns:
+        the new ``s (P,)``."""
+    bent = segment_sagittas(family, s)[0::3][: family.primaries]
+    candidates = (bent > 0) & (bent <= sagitta * tol)
+    if not bool(candidates.any()):
+        return s
+    k_index = family.primary_offsets() + family.dim + 1
+    n = family.primaries
+
+    def apply(state, mask):
+        out = state.clone()
+        out[k_index[mask]] = 0.0
+        return out
+
+    def owners(over):
+        # A primary shapes its own segment and the biarcs on either side of it.
+        near = torch.cat([torch.div(over + shift, 3, rounding_mode="floor") for shift in (-2, 0, 2)])
+        return near.remainder(n) if family.closed else near
+
+    return _keep_within(family, s, data, tol, candidates, apply, owners)[0]
 
 
 def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
-                 size: float) -> Tensor:
+                 size: float, sagitta: float = STRAIGHT_SAGITTA) -> Tensor:
     """Move biarcs' ℓ so that one of their arcs continues a neighbouring primary arc,
-    wherever every data point stays within ``tol`` of the curve.
+    wherever every data point stays within ``tol`` of the curve; then, in the plane, make
+    the arcs of the other biarcs that lie within ``sagitta · tol`` of their chords exact
+    lines, where the tolerance holds.
 
     Each ℓ shapes only its own biarc, so all biarcs are tried at once: first the
-    continuation of the primary before, then, where that failed, of the primary after;
-    a biarc near a point beyond the tolerance gets its ℓ back, until none is.
+    continuation of the primary before, then, where that failed, of the primary after,
+    then the straight first and second arcs; a biarc near a point beyond the tolerance
+    gets its ℓ back, until none is.
 
     Args:
         family, s: the fitted curve; data: ``(M, d)``; tol: the tolerance; size: the
@@ -129,33 +237,28 @@ def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
         return s
     ell_index = family.primary_offsets()[:nb] + family.q
     first, second = continuing_lengths(family, s, size)
-    current = s.clone()
+    straight_first, straight_second = straight_lengths(family, s, size)
+    bent = segment_sagittas(family, s)
+    bent_first, bent_second = bent[1::3][:nb], bent[2::3][:nb]
+    nan = torch.full_like(first, float("nan"))
+    straight_first = torch.where((bent_first > 0) & (bent_first <= sagitta * tol), straight_first, nan)
+    straight_second = torch.where((bent_second > 0) & (bent_second <= sagitta * tol), straight_second, nan)
+    current = s
     merged = torch.zeros(nb, dtype=torch.bool, device=s.device)
-    for option in (first, second):
-        trial_ok = ~merged & torch.isfinite(option)
-        while bool(trial_ok.any()):
-            trial = current.clone()
-            trial[ell_index[trial_ok]] = option[trial_ok]
-            if not family.is_valid(trial):
-                bad = trial_ok.clone()
-            else:
-                t = family.foot_points(trial, data)
-                dist = (family.points(trial, t) - data).norm(dim=1)
-                seg = family.segment_index(t)
-                over = seg[dist > tol]
-                # Biarc i owns segments 3i + 1 and 3i + 2; a violation on a neighbouring
-                # segment is charged to the biarcs next to it as well.
-                owners = torch.div(torch.cat([over - 1, over, over + 1]).remainder(family.num_segments)
-                                   - 1, 3, rounding_mode="floor")
-                bad = torch.zeros_like(trial_ok)
-                owners = owners[(owners >= 0) & (owners < nb)]
-                bad[owners] = True
-                bad &= trial_ok
-            if not bool(bad.any()):
-                current = trial
-                merged |= trial_ok
-                break
-            if bool((bad == trial_ok).all()) and int(trial_ok.sum()) == 1:
-                break
-            trial_ok &= ~bad
+
+    def owners(over):
+        # Biarc i owns segments 3i + 1 and 3i + 2; a violation on a neighbouring
+        # segment is charged to the biarcs next to it as well.
+        near = torch.cat([over - 1, over, over + 1]).remainder(family.num_segments)
+        return torch.div(near - 1, 3, rounding_mode="floor")
+
+    for option in (first, second, straight_first, straight_second):
+        def apply(state, mask, option=option):
+            out = state.clone()
+            out[ell_index[mask]] = option[mask]
+            return out
+
+        current, kept = _keep_within(family, current, data, tol, ~merged & torch.isfinite(option),
+                                     apply, owners)
+        merged |= kept
     return current

@@ -7,6 +7,8 @@ The engine knows only the :class:`ShapeFamily` interface.  Its pieces:
 - :func:`evolve` — explicit Euler with the step control of eq. (23), or any torchdiffeq
   solver by name, under one :class:`Stopping` rule.
 - :func:`fit` — the outer loop: evolve to a stable curve, refine, repeat, coarsen.
+- :func:`minimax_polish` — sequential linear programs towards the smallest largest
+  error, where a least-squares curve misses the tolerance narrowly.
 - :func:`thinned_runs`, :func:`continue_on` — dense data fitted on a subsample first,
   then measured (and evolved on) against all points.
 """
@@ -14,11 +16,13 @@ The engine knows only the :class:`ShapeFamily` interface.  Its pieces:
 from ._evolve import (EXPLICIT, EvolutionResult, FitResult, StepRecord, Stopping, evolve,
                       fit_result, solver_names)
 from ._fit import REFINEMENTS, continue_on, fit
+from ._minimax import MINIMAX_POINTS, minimax_polish
+from ._robust import LOSSES, OUTLIER_REACH, fit_robust, suspect_points
 from ._thin import RUN_POINTS, THIN_POINTS, locate_corners, thinned_runs
 from ._composite import CompositeCurve, corner_pieces, fit_with_corners
 from ._segment import CORNER_ANGLE, Runs, circle_fit, segment_runs
 from ._field import FieldEvaluation, GaussNewtonField, Regularizer
-from ._data import as_points, extent
+from ._data import as_points, extent, grid_step, warn_if_below_resolution
 from ._diagnostics import polyline_distance, stray_distance
 from .curve import Curve
 from ._normal import solve_normal_equations
@@ -27,7 +31,7 @@ from .family import LocalJacobian, SegmentStats, ShapeFamily
 __all__ = [
     "CompositeCurve", "corner_pieces", "fit_with_corners", "EXPLICIT", "REFINEMENTS", "CORNER_ANGLE", "Runs", "circle_fit", "segment_runs", "Curve", "EvolutionResult", "FieldEvaluation", "FitResult", "GaussNewtonField",
     "LocalJacobian", "Regularizer", "SegmentStats", "ShapeFamily", "StepRecord", "Stopping",
-    "as_points", "continue_on", "evolve", "extent", "fit", "fit_result", "locate_corners",
-    "RUN_POINTS", "THIN_POINTS", "thinned_runs", "polyline_distance",
+    "as_points", "grid_step", "warn_if_below_resolution", "continue_on", "evolve", "extent", "fit", "fit_result", "locate_corners",
+    "MINIMAX_POINTS", "minimax_polish", "LOSSES", "OUTLIER_REACH", "fit_robust", "suspect_points", "RUN_POINTS", "THIN_POINTS", "thinned_runs", "polyline_distance",
     "solve_normal_equations", "solver_names", "stray_distance",
 ]

@@ -48,6 +48,10 @@ class CompositeCurve(nn.Module):
     def domain(self) -> tuple[float, float]:
         return 0.0, float(self.num_segments)
 
+    def translated(self, offset) -> "CompositeCurve":
+        """The same curve moved by ``offset (d,)``, exactly."""
+        return CompositeCurve([p.translated(offset) for p in self.parts], self.closed)
+
     @property
     def s(self) -> Tensor:
         """All parts' shape parameters, one after the other ``(Σ P_i,)``."""
@@ -141,6 +145,48 @@ def corner_pieces(count: int, corners: Sequence[int], closed: bool) -> list[Tens
     return [torch.arange(a, b + 1) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
+def _joined(parts: Sequence, closed: bool, data: Tensor, spans: Sequence[Tensor]) -> list:
+    """The pieces moved to meet exactly at their corner joints (``with_ends``).  Their
+    ends are only pinned to the corner points, softly, and left gaps of up to the
+    tolerance between them.  Each joint goes where the two pieces then miss their data
+    least: the corner point, either piece's end, or the middle of the two ends (tried in
+    turn, joint by joint).  The open ends of an open curve stay where they are."""
+    count = len(parts)
+    state = [(p.family, p.s.detach()) for p in parts]
+
+    def ends(i):
+        family, s = state[i]
+        with torch.no_grad():
+            return family.points(s, torch.tensor(family.domain, dtype=s.dtype, device=s.device))
+
+    def moved(i, start=None, end=None):
+        family, s = state[i]
+        return family.with_ends(s, start, end)
+
+    def worst(i, family, s):
+        points = data[spans[i]]
+        with torch.no_grad():
+            t = family.foot_points(s, points)
+            return float((family.points(s, t) - points).norm(dim=1).max())
+
+    joints = range(count) if closed else range(count - 1)
+    for i in joints:
+        j = (i + 1) % count
+        left, right = ends(i)[1], ends(j)[0]
+        corner = data[spans[i][-1]]
+        best = None
+        for point in (corner, 0.5 * (left + right), left, right):
+            a = moved(i, end=point)
+            b = moved(j, start=point)
+            if i == j:  # one closed piece: both its ends
+                a = b = moved(i, start=point, end=point)
+            cost = max(worst(i, *a), worst(j, *b))
+            if best is None or cost < best[0]:
+                best = (cost, a, b)
+        state[i], state[j] = best[1], best[2]
+    return [type(p)(*state[i]) for i, p in enumerate(parts)]
+
+
 def fit_with_corners(data: Tensor, corners: Sequence[int], closed: bool,
                      fit_piece: Callable[[Tensor], FitResult], tol: float, name: str,
                      warn: bool = True, started: float | None = None) -> FitResult:
@@ -162,8 +208,9 @@ def fit_with_corners(data: Tensor, corners: Sequence[int], closed: bool,
         part's records one after the other (steps counted on).
     """
     started = time.perf_counter() if started is None else started
-    results = [fit_piece(data[idx]) for idx in corner_pieces(data.shape[0], corners, closed)]
-    curve = CompositeCurve([r.curve for r in results], closed)
+    spans = corner_pieces(data.shape[0], corners, closed)
+    results = [fit_piece(data[idx]) for idx in spans]
+    curve = CompositeCurve(_joined([r.curve for r in results], closed, data, spans), closed)
     with torch.no_grad():
         t, _, distances = curve.closest(data)
     history, step = [], 0

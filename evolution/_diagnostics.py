@@ -7,7 +7,7 @@ from torch import Tensor
 
 from ._spatial import candidate_pairs
 
-__all__ = ["polyline_distance", "stray_distance"]
+__all__ = ["polyline_distance", "sampled_stray", "stray_distance"]
 
 
 def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False,
@@ -51,15 +51,23 @@ def stray_distance(curve, data: Tensor, samples_per_segment: int = 32,
             then starts from the data point whose foot is nearest in parameter, so
             that the cost stays linear however densely the data are sampled.
     """
-    lo, hi = curve.domain
-    samples = torch.linspace(lo, hi, samples_per_segment * curve.num_segments + 1,
-                             dtype=curve.s.dtype, device=curve.s.device)
+    return sampled_stray(curve, curve.domain, curve.num_segments, curve.closed, data, t,
+                         samples_per_segment, curve.s.dtype, curve.s.device)
+
+
+def sampled_stray(points_at, domain, segments: int, closed: bool, data: Tensor,
+                  t: Tensor | None = None, samples_per_segment: int = 32,
+                  dtype=torch.float64, device=None) -> float:
+    """:func:`stray_distance` of the curve ``points_at(samples) -> (K, d)`` on ``domain``
+    with ``segments`` segments (for callers that hold a family and a state, not a curve)."""
+    lo, hi = domain
+    samples = torch.linspace(lo, hi, samples_per_segment * segments + 1, dtype=dtype, device=device)
     near = None
     if t is not None:
         order = torch.argsort(t)
         at = torch.searchsorted(t[order].contiguous(), samples.contiguous()).clamp(max=t.shape[0] - 1)
         near = order[at]
-    return float(polyline_distance(curve(samples), data.to(curve.s), curve.closed, near).max())
+    return float(polyline_distance(points_at(samples), data.to(dtype), closed, near).max())
 
 
 def stray_limit(data: Tensor, tol: float, closed: bool) -> float:

@@ -71,6 +71,9 @@ class Stopping:
             below its best for this many steps: a least-squares evolution may creep on in the mean
             while the largest error, which the tolerance judges, stays put or grows.
             ``None`` (the paper's rule): the mean error alone decides.
+        outlier_distance: data points farther than this from the curve are outliers
+            (a robust loss gives them no weight) and the criterion ignores them;
+            ``None``: every point counts.
     """
 
     tol: Optional[float] = None
@@ -78,6 +81,7 @@ class Stopping:
     stall: float = 1e-3
     max_steps: int = 100
     patience: Optional[int] = None
+    outlier_distance: Optional[float] = None
 
     def __post_init__(self):
         if self.criterion not in CRITERIA:
@@ -91,6 +95,9 @@ class Stopping:
 
     def violations(self, family: ShapeFamily, t: Tensor, distances: Tensor) -> Tensor:
         """``(S,)`` bool: the segments that break the criterion (all False without tol)."""
+        if self.outlier_distance is not None:
+            distances = torch.where(distances > self.outlier_distance, torch.zeros_like(distances),
+                                    distances)
         stats = SegmentStats.of(family, t, distances)
         if self.tol is None:
             return torch.zeros_like(stats.count, dtype=torch.bool)
@@ -307,9 +314,8 @@ def _explicit_step(field: GaussNewtonField, s: Tensor, ev: FieldEvaluation,
     joints = torch.arange(0, 2 * family.num_segments + 1, dtype=ev.t.dtype, device=ev.t.device) / 2
     watched = torch.cat([ev.t, joints])
     before = family.points(s, watched)
-    # The objective the field minimises: with point weights (Lawson), the weighted sum.
-    weights = 1.0 if field.point_weights is None else field.point_weights
-    objective = float((weights * ev.distances ** 2).sum())
+    # The objective the field minimises (with point weights or a robust loss, theirs).
+    objective = field.objective(ev.distances)
     nfe, descent_failures = 0, 0
     for halving in range(40):
         s_new = s + dtau * ev.sdot
@@ -320,7 +326,7 @@ def _explicit_step(field: GaussNewtonField, s: Tensor, ev: FieldEvaluation,
                 new_family, s_new = family.rechart(s_new)
                 new_ev = field.replace(family=new_family).evaluate(s_new)
                 nfe += 1
-                if not line_search or float((weights * new_ev.distances ** 2).sum()) <= objective:
+                if not line_search or field.objective(new_ev.distances) <= objective:
                     return _Trial((new_family, s_new, new_ev), dtau, halving > 0, False, nfe, halving)
                 descent_failures += 1
                 if descent_failures >= 10:
@@ -367,6 +373,10 @@ class FitResult:
             (:func:`evolution.stray_distance`), which ``max_error`` does not see.
         corners: curve parameters of the G0 joints (corners) of the curve; ``()`` for a
             G1 curve.
+        outliers: ``(K,)`` long, the indices of the data points a robust fit (``loss``)
+            discounted: farther than its loss scale from the curve.  ``max_error`` and
+            ``mean_error`` are then those of the other points, which the tolerance judges;
+            ``distances`` still holds every point's.  Empty for least squares.
     """
 
     curve: object
@@ -381,6 +391,7 @@ class FitResult:
     distances: Tensor
     stray: float = float("nan")
     corners: tuple = ()
+    outliers: Tensor = dc_field(default_factory=lambda: torch.zeros(0, dtype=torch.long))
 
     @property
     def steps(self) -> int:

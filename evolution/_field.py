@@ -9,6 +9,7 @@ import torch
 from torch import Tensor, nn
 
 from ._normal import solve_normal_equations
+from ._robust import check_loss, loss_values, loss_weights
 from .family import ShapeFamily
 
 __all__ = ["FieldEvaluation", "GaussNewtonField", "Regularizer"]
@@ -68,12 +69,16 @@ class GaussNewtonField(nn.Module):
             (Lawson's reweighting towards the smallest largest error; ``None``: all 1).
         exhaustive_search: foot points by testing every segment for every point (the
             paper's reference path) instead of the family's exact pruned search.
+        loss: ``"l2"`` (least squares), ``"huber"`` or ``"tukey"``: each point's rows are
+            weighed by the loss's IRLS weight at its current distance
+            (:mod:`evolution._robust`), with scale ``loss_scale`` (data units).
     """
 
     def __init__(self, family: ShapeFamily, data: Tensor, *, damping: float = 1e-10,
                  normal_weight: float = 1.0, end_weight: float = 1.0, pin_ends: float = 0.0,
                  regularizers: Sequence[Regularizer] = (), solver: str = "auto",
-                 point_weights: Tensor | None = None, exhaustive_search: bool = False):
+                 point_weights: Tensor | None = None, exhaustive_search: bool = False,
+                 loss: str = "l2", loss_scale: float | None = None):
         super().__init__()
         if data.ndim != 2 or data.shape[1] != family.dim:
             raise ValueError(f"data must have shape (M, {family.dim}), got {tuple(data.shape)}")
@@ -93,13 +98,26 @@ class GaussNewtonField(nn.Module):
                 raise ValueError(f"point_weights must be {data.shape[0]} non-negative weights")
         self.point_weights = point_weights
         self.exhaustive_search = bool(exhaustive_search)
+        self.loss = check_loss(loss)
+        if self.loss != "l2" and not (loss_scale is not None and loss_scale > 0):
+            raise ValueError(f"loss {loss!r} needs a positive loss_scale, got {loss_scale}")
+        self.loss_scale = None if loss_scale is None else float(loss_scale)
+
+    def objective(self, distances: Tensor) -> float:
+        """What the field's steps lower: Σ wᵢ ρ(dᵢ) over the data points (ρ(d) = d² for
+        least squares; ``w`` the point weights)."""
+        values = loss_values(distances, self.loss, self.loss_scale)
+        if self.point_weights is not None:
+            values = self.point_weights * values
+        return float(values.sum())
 
     def replace(self, **changes) -> "GaussNewtonField":
         """A copy with some settings changed (``family``, ``damping``, weights, ...)."""
         settings = dict(family=self.family, data=self.data, damping=self.damping,
                         normal_weight=self.normal_weight, end_weight=self.end_weight,
                         pin_ends=self.pin_ends, regularizers=self.regularizers, solver=self.solver,
-                        point_weights=self.point_weights, exhaustive_search=self.exhaustive_search)
+                        point_weights=self.point_weights, exhaustive_search=self.exhaustive_search,
+                        loss=self.loss, loss_scale=self.loss_scale)
         unknown = set(changes) - set(settings)
         if unknown:
             raise ValueError(f"unknown field settings: {sorted(unknown)}")
@@ -129,6 +147,9 @@ class GaussNewtonField(nn.Module):
         weight = torch.where(end, self.end_weight, self.normal_weight)
         if self.point_weights is not None:
             weight = weight * self.point_weights
+        if self.loss != "l2":
+            distances = (family.points(s, t) - data).norm(dim=1)
+            weight = weight * loss_weights(distances, self.loss, self.loss_scale)
         targets = data
         if self.pin_ends > 0 and not family.closed:
             # The pins are two more rows at the curve's ends with their whole residual.

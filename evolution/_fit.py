@@ -11,6 +11,7 @@ from torch import Tensor
 
 from ._evolve import EvolutionResult, StepRecord, Stopping, _record, evolve
 from ._field import GaussNewtonField
+from ._minimax import minimax_polish
 from .family import SegmentStats
 
 __all__ = ["REFINEMENTS", "continue_on", "fit"]
@@ -20,8 +21,9 @@ __all__ = ["REFINEMENTS", "continue_on", "fit"]
 #: (:meth:`ShapeFamily.select_refinement`; arc splines: the three worst arcs).
 REFINEMENTS = ("bulk", "paper")
 
-#: Lawson's reweighting is tried only when the largest error is within this factor of
-#: the tolerance: farther off, the curve needs more pieces, not other weights.
+#: The minimax polish and Lawson's reweighting are tried only when the largest error is
+#: within this factor of the tolerance: farther off, the curve needs more pieces, not
+#: another norm.
 MINIMAX_REACH = 2.0
 
 #: Bulk refinement stops (reason ``"stalled"``) when this many rounds in a row have not
@@ -45,6 +47,14 @@ def _met(stopping: Stopping, result: EvolutionResult) -> bool:
     return stopping.met(result.family, result.t, result.distances)
 
 
+def _judged(stopping: Stopping, distances: Tensor) -> Tensor:
+    """The distances the criterion judges ``(M,)``: outliers (a robust fit's points
+    beyond ``stopping.outlier_distance``) count as 0."""
+    if stopping.outlier_distance is None:
+        return distances
+    return torch.where(distances > stopping.outlier_distance, torch.zeros_like(distances), distances)
+
+
 def _minimax(field: GaussNewtonField, result: EvolutionResult, stopping: Stopping,
              rounds: int, history: list, options: dict) -> tuple[EvolutionResult, int]:
     """Lawson's iteration: raise the weights of the data points with the largest errors
@@ -56,7 +66,7 @@ def _minimax(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
         return result, nfe
     weights = torch.ones_like(result.distances)
     for _ in range(rounds):
-        if _met(stopping, result) or result.max_error > MINIMAX_REACH * stopping.tol:
+        if _met(stopping, result) or float(_judged(stopping, result.distances).max()) > MINIMAX_REACH * stopping.tol:
             break
         if result.reason == "invalid":
             break
@@ -70,19 +80,44 @@ def _minimax(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
     return result, nfe
 
 
-def _evolve_reweighted(field, s, stopping, minimax_rounds, history, options):
+def _evolve_reweighted(field, s, stopping, minimax_rounds, history, options, minimax_steps=0):
+    """Evolve to a stable curve; where it misses the tolerance narrowly, reweight
+    (Lawson, ``minimax_rounds``) and polish towards the smallest largest error
+    (:func:`minimax_polish`, ``minimax_steps`` linear programs)."""
     result = evolve(field, s, stopping=stopping, history=history, tau=history[-1].tau if history else 0.0,
                     **options)
     nfe = result.nfe
     if not _met(stopping, result) and minimax_rounds:
         result, used = _minimax(field, result, stopping, minimax_rounds, history, options)
         nfe += used
+    narrow = (stopping.tol is not None and stopping.criterion == "max"
+              and float(_judged(stopping, result.distances).max()) <= MINIMAX_REACH * stopping.tol)
+    if minimax_steps and narrow and not _met(stopping, result) and result.reason != "invalid":
+        family = result.family
+        if stopping.outlier_distance is None:
+            s_new, t, distances, accepted = minimax_polish(
+                family, result.s, field.data, minimax_steps, target=stopping.tol,
+                measure=lambda state: field.measure(state, family))
+        else:
+            inliers = field.data[result.distances <= stopping.outlier_distance]
+            s_new, _, _, accepted = minimax_polish(family, result.s, inliers, minimax_steps,
+                                                   target=stopping.tol)
+            t, distances = field.measure(s_new, family)
+        nfe += accepted
+        # Kept only where it meets the tolerance: a polished curve that still misses it
+        # has its errors spread evenly, and refining it would split every segment, where
+        # the least-squares curve shows which segments need more.
+        if accepted and stopping.met(family, t, distances):
+            history.append(_record(history[-1].step + accepted, history[-1].tau, distances, family,
+                                   event="minimax"))
+            result = EvolutionResult(family, s_new, t, distances, history, True, "tolerance",
+                                     result.nfe)
     return result, nfe
 
 
 def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool = True,
         refinement: str = "bulk", coarsen: bool = False, minimax_rounds: int = 0,
-        coarsen_steps: int = 12, history: Optional[list] = None,
+        minimax_steps: int = 0, coarsen_steps: int = 12, history: Optional[list] = None,
         **evolve_options) -> EvolutionResult:
     """Evolve to a stable curve, refine where the criterion fails, and repeat until the
     tolerance is met, the step budget is spent, or nothing can be refined; then, with
@@ -100,6 +135,9 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
         minimax_rounds: rounds of Lawson's reweighting (:func:`_minimax`) tried when a
             stable curve misses the tolerance narrowly, before it is refined (and in each
             coarsening trial).
+        minimax_steps: linear programs of the minimax polish (:func:`minimax_polish`)
+            tried when a stable curve misses the tolerance narrowly, before it is refined
+            (and in each coarsening trial); 0: off.
         coarsen_steps: step budget of one coarsening trial.
         history: records to continue (steps are numbered on from its end).
         evolve_options: passed to :func:`evolve`.  The ``observer`` sees every state of
@@ -115,7 +153,8 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
     nfe = 0
     errors_at_refinement: list[float] = []
     while True:
-        result, used = _evolve_reweighted(field, s, stopping, minimax_rounds, history, evolve_options)
+        result, used = _evolve_reweighted(field, s, stopping, minimax_rounds, history, evolve_options,
+                                          minimax_steps)
         nfe += used
         if _met(stopping, result) or not refine or result.reason not in ("stable",):
             break
@@ -149,7 +188,7 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
             observer(history[-1], family, s)
     if coarsen and _met(stopping, result):
         result, used = _coarsen(field.replace(family=result.family), result, stopping,
-                                minimax_rounds, coarsen_steps, history, evolve_options)
+                                minimax_rounds, coarsen_steps, history, evolve_options, minimax_steps)
         nfe += used
     result.history = history
     result.nfe = nfe
@@ -162,7 +201,8 @@ def _neighbours(i: int, j: int, count: int, closed: bool) -> bool:
 
 
 def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stopping,
-             minimax_rounds: int, trial_steps: int, history: list, options: dict):
+             minimax_rounds: int, trial_steps: int, history: list, options: dict,
+             minimax_steps: int = 0):
     """Remove coarsening units while the tolerance holds.
 
     A round takes the units whose segments carry the smallest errors, no two neighbours,
@@ -204,10 +244,10 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
         trial_field = field.replace(family=new_family)
         t, start = field.measure(new_s, new_family)
         reach = COARSEN_REACH * stopping.tol
-        if float(start.max()) > reach:
+        if float(_judged(stopping, start).max()) > reach:
             # Removals of units that are not neighbours change the curve apart from each
             # other, so one measurement judges each: those far off are needed.
-            peak = SegmentStats.of(new_family, t, start).error_max
+            peak = SegmentStats.of(new_family, t, _judged(stopping, start)).error_max
             hopeless = {u for u, segs in zip(chosen, replaced) if segs and float(peak[segs].max()) > reach}
             if hopeless:
                 needed |= hopeless
@@ -219,8 +259,8 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
             marker = _record(history[-1].step, history[-1].tau, start, new_family, event="coarsen")
             trial_history = history + [marker]
             budget = dataclasses.replace(stopping, max_steps=trial_history[-1].step + trial_steps)
-            trial, used = _evolve_reweighted(trial_field, new_s, budget,
-                                             minimax_rounds, trial_history, options)
+            trial, used = _evolve_reweighted(trial_field, new_s, budget, minimax_rounds,
+                                             trial_history, options, minimax_steps)
             nfe += used
         if _met(stopping, trial):
             history[:] = trial_history

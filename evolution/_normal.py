@@ -21,7 +21,20 @@ from torch import Tensor
 
 from .family import LocalJacobian
 
-__all__ = ["solve_normal_equations"]
+__all__ = ["least_squares", "solve_normal_equations"]
+
+
+def least_squares(a: Tensor, b: Tensor) -> Tensor:
+    """The minimum-norm least-squares solution ``(n, k)`` of ``a (m, n) x ≈ b (m, k)``.
+
+    On the CPU through scipy's LAPACK (``gelsd``): ``torch.linalg.lstsq`` goes through
+    MKL, whose results depend on the memory alignment of its inputs, so that one fit
+    run twice differed at 1e-11; fits must be bitwise repeatable.  Elsewhere (CUDA) torch's.
+    """
+    if a.device.type != "cpu":
+        return torch.linalg.lstsq(a, b).solution
+    x = scipy.linalg.lstsq(a.detach().numpy(), b.detach().numpy(), lapack_driver="gelsd")[0]
+    return torch.from_numpy(np.ascontiguousarray(x)).to(a.dtype)
 
 _CHUNK = 1 << 15  # rows per assembly chunk: bounds the (m, B, B) temporaries
 

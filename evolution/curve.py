@@ -30,6 +30,11 @@ class Curve(nn.Module):
         self.family = family
         self.s = nn.Parameter(s.detach().clone())
 
+    def translated(self, offset) -> "Curve":
+        """The same curve moved by ``offset (d,)``, exactly (a new module of this class)."""
+        offset = torch.as_tensor(offset).to(self.s)
+        return type(self)(self.family, self.family.translate(self.s.detach(), offset))
+
     @property
     def domain(self) -> tuple[float, float]:
         """``(0, S)``; segment ``j`` covers ``[j, j + 1]``."""

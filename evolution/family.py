@@ -147,6 +147,19 @@ class ShapeFamily(abc.ABC):
         not change; the default does nothing."""
         return self, s
 
+    def translate(self, s: Tensor, offset: Tensor) -> Tensor:
+        """The state of the same curve moved by ``offset (d,)``: ``points(translate(s, o), t)
+        == points(s, t) + o``.  The fits use it to work on centred data (what is lost to
+        rounding far from the origin is then lost once, at the end)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot translate its curves")
+
+    def with_ends(self, s: Tensor, start: Tensor | None = None,
+                  end: Tensor | None = None) -> tuple["ShapeFamily", Tensor]:
+        """An open curve close to ``(self, s)`` whose first and last points are exactly
+        ``start`` and ``end`` (``(d,)``; ``None``: unchanged), for joining pieces at
+        corners without a gap.  Returns ``(family, s)``."""
+        raise NotImplementedError(f"{type(self).__name__} cannot move its ends")
+
     def is_valid(self, s: Tensor) -> bool:
         """Whether ``s`` describes a regular curve of this family."""
         return bool(torch.isfinite(s).all())

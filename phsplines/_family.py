@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from evolution import LocalJacobian, SegmentStats, ShapeFamily
+from evolution._normal import least_squares
 from evolution._spatial import candidate_pairs, closest_on_candidates, first_minimum
 
 from ._bspline import (bernstein_from_power, conv_tensor, insert_knot, open_uniform_knots,
@@ -135,6 +136,26 @@ class PHSplineFamily(ShapeFamily):
             c["local"] = c["first"][:, None] + torch.arange(self.order, device=ref.device)
             self._cache[key] = c
         return self._cache[key]
+
+    def with_ends(self, s: Tensor, start: Tensor | None = None, end: Tensor | None = None):
+        """The curve with its first point moved exactly to ``start (2,)`` and its last to
+        ``end (2,)``: a translation, and the similarity about the start that maps the
+        old chord to the new one (the preimage times the complex √ of the chord ratio,
+        which keeps the curve PH).  Points move by about the ends' moves.  Returns
+        ``(family, s)``."""
+        x0, alpha, beta = self.split(s)
+        ends = self.points(s, torch.tensor(self.domain, dtype=s.dtype, device=s.device))
+        start = ends[0] if start is None else torch.as_tensor(start).to(s)
+        end = ends[1] if end is None else torch.as_tensor(end).to(s)
+        old = torch.complex(*(ends[1] - ends[0]).unbind())
+        new = torch.complex(*(end - start).unbind())
+        factor = torch.sqrt(new / old) if bool(old.abs() > 0) else torch.ones_like(old)
+        z = torch.complex(alpha, beta) * factor
+        return self, torch.cat([start, z.real, z.imag])
+
+    def translate(self, s: Tensor, offset: Tensor) -> Tensor:
+        """Moves the start point ``(x0, y0)``; the hodograph does not change."""
+        return torch.cat([s[:2] + offset.to(s), s[2:]])
 
     def split(self, s: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``s (P,)`` -> ``(x0y0 (2,), α (n,), β (n,))``."""
@@ -455,7 +476,7 @@ class PHSplineFamily(ShapeFamily):
         ``(N,)``), with ``x0, y0`` zero."""
         basis = self.basis_matrix(self.curve_parameter(u), target.dtype)
         root = weights.clamp(min=0).sqrt()[:, None]
-        coef = torch.linalg.lstsq(root * basis, root * target).solution
+        coef = least_squares(root * basis, root * target)
         return torch.cat([target.new_zeros(2), coef[:, 0], coef[:, 1]])
 
     def project_curve(self, s: Tensor, target: Tensor, u: Tensor, weights: Tensor,
@@ -483,7 +504,7 @@ class PHSplineFamily(ShapeFamily):
             ridge = 1e-10 * float((lhs * lhs).sum() / self.num_params) ** 0.5
             eye = ridge * torch.eye(self.num_params, dtype=s.dtype, device=s.device)
             zero = rhs.new_zeros(self.num_params, 1)
-            step = torch.linalg.lstsq(torch.cat([lhs, eye]), torch.cat([rhs, zero])).solution[:, 0]
+            step = least_squares(torch.cat([lhs, eye]), torch.cat([rhs, zero]))[:, 0]
             if not bool(torch.isfinite(step).all()):
                 break
             s = s + step

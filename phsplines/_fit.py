@@ -12,6 +12,9 @@ from torch import Tensor
 from evolution import (EXPLICIT, FitResult, GaussNewtonField, SegmentStats, Stopping, as_points,
                        extent, fit_result, fit_with_corners, segment_runs)
 from evolution import fit as evolution_fit
+from evolution import OUTLIER_REACH, fit_robust, warn_if_below_resolution
+from evolution._robust import check_loss
+from evolution._normal import least_squares
 
 from ._family import PHSplineFamily
 from ._knots import shape_knots
@@ -157,7 +160,7 @@ def initial_tangent(points, family: Optional[PHSplineFamily] = None, *, segments
         lhs = basis
     rhs = torch.stack([z.real, z.imag], dim=1).to(data.dtype)
     rhs = torch.cat([rhs, rhs.new_zeros(lhs.shape[0] - m, 2)])
-    coef = torch.linalg.lstsq(lhs, rhs).solution
+    coef = least_squares(lhs, rhs)
     s = torch.cat([data.new_zeros(2), coef[:, 0], coef[:, 1]])
     if not fam.is_valid(s):
         return initial_line(data, fam)
@@ -201,7 +204,8 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         max_move: Union[str, float, None] = "auto", method: str = EXPLICIT,
         criterion: str = "max", max_steps: int = 200, stall: float = 1e-3,
         schedule: Optional[Callable[[int], Optional[dict]]] = None, refine: bool = True,
-        warn: bool = True, **evolve_options) -> FitResult:
+        loss: str = "l2", loss_scale: Optional[float] = None, warn: bool = True,
+        **evolve_options) -> FitResult:
     """Fit a planar PH spline to ordered data by the evolution process, with as many spans
     as the tolerance needs.
 
@@ -267,6 +271,10 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         schedule: ``schedule(step) -> dict`` of field settings to apply before a step
             (``regularizers``, ``end_weight``, ...); see :func:`length_regularizer`.
         refine: allow knot insertion.
+        loss: ``"l2"`` (least squares, the default), ``"huber"`` or ``"tukey"``: a robust
+            fit, as ``arcsplines.fit``'s (points beyond ``loss_scale`` are
+            ``FitResult.outliers`` and the tolerance is judged on the rest); needs ``tol``.
+        loss_scale: the loss's scale in data units; default ``OUTLIER_REACH`` (3) × tol.
         warn: warn when ``tol`` is not met, or when the curve strays from the data
             farther than a sound fit could (``FitResult.stray``).
         evolve_options: passed to :func:`evolution.fit` and :func:`evolution.evolve`
@@ -276,6 +284,7 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         :class:`evolution.FitResult` (shared with arcsplines) whose ``curve`` is a
         :class:`PHSpline`.  A warning is issued when ``tol`` is not met.
     """
+    arguments = {k: v for k, v in locals().items() if k not in ("points", "evolve_options")}
     started = time.perf_counter()
     if corners is not None and not isinstance(corners, bool):
         raise ValueError(f"corners must be None, True or False, got {corners!r}")
@@ -283,13 +292,37 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
     shaped = segments is None and knots is None and not isinstance(initial, PHSpline)
     if corners and not shaped:
         raise ValueError("corners need the start from the data's shape (segments=None, knots=None)")
+    if warn and tol is not None:
+        warn_if_below_resolution(data, float(tol), "phsplines.fit")
+    if check_loss(loss) != "l2" and loss_scale is None:
+        if tol is None:
+            raise ValueError(f"loss {loss!r} needs a tolerance (tol)")
+        scale = OUTLIER_REACH * float(tol)
+
+        def fit_points(inliers):
+            return fit(inliers, **dict(arguments, loss_scale=scale, warn=False), **evolve_options)
+
+        return fit_robust(data, float(tol), False, fit_points, scale, "phsplines.fit", warn, started)
+    # Fitted about the first point, moved back at the end: far from the origin the
+    # coordinates keep fewer digits of the shape.  (A data point rather than the mean:
+    # data translated by an exactly representable offset then give the same centred
+    # data, bit for bit.)
+    centre = data[0].clone()
+    data = data - centre
+    if isinstance(initial, PHSpline):
+        initial = initial.translated(-centre)
+
+    def moved(result: FitResult) -> FitResult:
+        result.curve = result.curve.translated(centre)
+        return result
+
     options = dict(order=order, initial=initial, refinement=refinement, coarsen=coarsen,
                    minimax_rounds=minimax_rounds, coarsen_steps=coarsen_steps,
                    search_points=search_points, length=length, length_weight=length_weight,
                    tikhonov=tikhonov, normal_weight=normal_weight, end_weight=end_weight,
                    pin_ends=pin_ends, damping=damping, max_move=max_move, method=method,
                    criterion=criterion, max_steps=max_steps, stall=stall, schedule=schedule,
-                   refine=refine, **evolve_options)
+                   refine=refine, loss=loss, loss_scale=loss_scale, **evolve_options)
     if shaped and corners is not False and tol is not None:
         corner_points = segment_runs(data, tol).corner_points.tolist()
         if corner_points:
@@ -301,16 +334,17 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
                     points = torch.stack([points[0], 0.5 * (points[0] + points[1]), points[1]])
                 return _fit_piece(points, tol, warn=False, **options)
 
-            return fit_with_corners(data, corner_points, False, piece, tol, "phsplines.fit",
-                                    warn, started)
-    return _fit_piece(data, tol, segments=segments, order=order, knots=knots, initial=initial,
+            return moved(fit_with_corners(data, corner_points, False, piece, tol, "phsplines.fit",
+                                          warn, started))
+    return moved(_fit_piece(data, tol, segments=segments, order=order, knots=knots, initial=initial,
                       refinement=refinement, coarsen=coarsen, minimax_rounds=minimax_rounds,
                       coarsen_steps=coarsen_steps, search_points=search_points, length=length,
                       length_weight=length_weight, tikhonov=tikhonov,
                       normal_weight=normal_weight, end_weight=end_weight, pin_ends=pin_ends,
                       damping=damping, max_move=max_move, method=method, criterion=criterion,
                       max_steps=max_steps, stall=stall, schedule=schedule, refine=refine,
-                      warn=warn, started=started, **evolve_options)
+                      loss=loss, loss_scale=loss_scale, warn=warn, started=started,
+                      **evolve_options))
 
 
 def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, order: int = 2,
@@ -323,6 +357,7 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
                max_move: Union[str, float, None] = "auto", method: str = EXPLICIT,
                criterion: str = "max", max_steps: int = 200, stall: float = 1e-3,
                schedule: Optional[Callable[[int], Optional[dict]]] = None, refine: bool = True,
+               loss: str = "l2", loss_scale: Optional[float] = None,
                warn: bool = True, started: Optional[float] = None, name: str = "phsplines.fit",
                **evolve_options) -> FitResult:
     """One G1 PH spline fitted to ordered ``data (M, 2)``: :func:`fit` without the split at
@@ -354,7 +389,8 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
             length_weight=length_weight, tikhonov=tikhonov, normal_weight=normal_weight,
             end_weight=end_weight, pin_ends=pin_ends, damping=damping, max_move=max_move,
             method=method, criterion=criterion, max_steps=max_steps, stall=stall,
-            warn=warn, started=started, name=name, **evolve_options))
+            loss=loss, loss_scale=loss_scale, warn=warn, started=started, name=name,
+            **evolve_options))
     if shaped:
         knot_tol = tol if tol is not None else DEFAULT_SHAPE_TOL * size
         family = PHSplineFamily(order, shape_knots(data, knot_tol, order))
@@ -371,8 +407,9 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
         raise ValueError(f"initial must be 'tangent', 'line' or a PHSpline, got {initial!r}")
     family, s = curve0.family, curve0.s.detach().to(data)
     field, options = _field(data, family, size, length, length_weight, tikhonov, damping,
-                            normal_weight, end_weight, pin_ends, max_move)
-    stopping = Stopping(tol, criterion=criterion, stall=stall, max_steps=max_steps)
+                            normal_weight, end_weight, pin_ends, max_move, loss, loss_scale)
+    stopping = Stopping(tol, criterion=criterion, stall=stall, max_steps=max_steps,
+                        outlier_distance=loss_scale if loss != "l2" else None)
     result = evolution_fit(field, s, stopping=stopping, refine=refining, refinement=refinement,
                            coarsen=coarsen, minimax_rounds=int(minimax_rounds),
                            coarsen_steps=int(coarsen_steps), method=method,
@@ -381,7 +418,7 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
 
 
 def _field(data, family, size, length, length_weight, tikhonov, damping, normal_weight,
-           end_weight, pin_ends, max_move) -> tuple[GaussNewtonField, dict]:
+           end_weight, pin_ends, max_move, loss="l2", loss_scale=None) -> tuple[GaussNewtonField, dict]:
     """The field of a fit, and the ``max_move`` option (``"auto"``: 5 % of ``size``)."""
     if max_move == "auto":
         max_move = 0.05 * size
@@ -391,7 +428,8 @@ def _field(data, family, size, length, length_weight, tikhonov, damping, normal_
     if tikhonov:
         regs.append(tikhonov_regularizer(tikhonov))
     field = GaussNewtonField(family, data, damping=damping, normal_weight=normal_weight,
-                             end_weight=end_weight, pin_ends=pin_ends, regularizers=regs)
+                             end_weight=end_weight, pin_ends=pin_ends, regularizers=regs, loss=loss,
+                             loss_scale=loss_scale if loss != "l2" else None)
     return field, dict(max_move=max_move)
 
 
@@ -419,10 +457,11 @@ def _fit_searched(data: Tensor, tol: float, count: int, options: dict) -> FitRes
     field, extra = _field(data, first.curve.family, size, options["length"],
                           options["length_weight"], options["tikhonov"], options["damping"],
                           options["normal_weight"], options["end_weight"], options["pin_ends"],
-                          options["max_move"])
+                          options["max_move"], options["loss"], options["loss_scale"])
     engine = {k: v for k, v in options.items() if k not in _PIECE_ONLY}
     stopping = Stopping(tol, criterion=options["criterion"], stall=options["stall"],
-                        max_steps=max(0, options["max_steps"] - first.steps))
+                        max_steps=max(0, options["max_steps"] - first.steps),
+                        outlier_distance=options["loss_scale"] if options["loss"] != "l2" else None)
     result = evolution_fit(field, first.curve.s.detach(), stopping=stopping, refine=True,
                            refinement=options["refinement"], coarsen=False,
                            minimax_rounds=int(options["minimax_rounds"]), **extra, **engine)
@@ -439,4 +478,5 @@ def _fit_searched(data: Tensor, tol: float, count: int, options: dict) -> FitRes
 #: ``_fit_piece`` options that are not the engine's.
 _PIECE_ONLY = {"order", "initial", "refinement", "coarsen", "minimax_rounds", "coarsen_steps",
                "length", "length_weight", "tikhonov", "normal_weight", "end_weight",
-               "pin_ends", "damping", "max_move", "criterion", "max_steps", "stall"}
+               "pin_ends", "damping", "max_move", "criterion", "max_steps", "stall", "loss",
+               "loss_scale"}

@@ -103,6 +103,36 @@ def test_foot_points_match_dense_sampling(case):
 
 
 @pytest.mark.parametrize("case", CASES, ids=ids)
+def test_translation_moves_every_point_by_the_offset(case):
+    offset = torch.tensor([1e3, -2.5e2, 7.0][: case.family.dim], dtype=torch.float64)
+    moved = case.family.translate(case.s, offset)
+    t = torch.linspace(*case.family.domain, 97, dtype=torch.float64)
+    size = _size(case)
+    torch.testing.assert_close(case.family.points(moved, t), case.family.points(case.s, t) + offset,
+                               rtol=0, atol=1e-12 * (size + 1e3))
+    torch.testing.assert_close(case.family.tangents(moved, t), case.family.tangents(case.s, t),
+                               rtol=0, atol=1e-12 * size)
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if not c.family.closed],
+                         ids=[c.name for c in CASES if not c.family.closed])
+def test_with_ends_moves_the_ends_exactly_and_little_else(case):
+    lo, hi = case.family.domain
+    ends = case.family.points(case.s, torch.tensor([lo, hi], dtype=torch.float64))
+    size = _size(case)
+    g = torch.Generator().manual_seed(7)
+    shift = 1e-3 * size * torch.randn(2, case.family.dim, generator=g, dtype=torch.float64)
+    family, s = case.family.with_ends(case.s, ends[0] + shift[0], ends[1] + shift[1])
+    moved = family.points(s, torch.tensor([lo, hi], dtype=torch.float64))
+    torch.testing.assert_close(moved, ends + shift, rtol=0, atol=1e-12 * size)
+    t = torch.linspace(lo, hi, 201, dtype=torch.float64)
+    # The rest of the curve moves by about the ends' moves, no more.
+    assert float((family.points(s, t) - case.family.points(case.s, t)).norm(dim=1).max()) \
+        <= 20 * float(shift.norm(dim=1).max())
+    assert family.is_valid(s)
+
+
+@pytest.mark.parametrize("case", CASES, ids=ids)
 def test_refinement_leaves_curve_unchanged(case):
     family2, s2 = case.family.refine(case.s, case.refine_segments)
     assert family2.num_segments > case.family.num_segments

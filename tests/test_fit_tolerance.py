@@ -166,6 +166,17 @@ def test_a_rounded_rectangle_is_its_four_lines_and_four_arcs():
     assert result.stray < 2 * TOL
 
 
+def test_a_densely_sampled_rounded_rectangle_is_its_four_lines_and_four_arcs():
+    # CAM output at a fixed step: a least-squares fit leaves the sides slightly bent
+    # (arcs of radius 10^6-10^7), which the finishing pass makes exact lines.
+    shape = shapes.TOOLPATH_SHAPES["rounded_rect"]
+    data = shape.points()
+    result = arcsplines.fit(data, tol=shape.tol, closed=True)
+    check_fit(result, data, shape.tol)
+    kinds = [p["kind"] for p in result.pieces()]
+    assert len(kinds) == 8 and kinds.count("line") == 4 and kinds.count("arc") == 4
+
+
 # ------------------------------------------------------------ the count follows shape
 def test_the_count_follows_the_shape_not_the_number_of_points():
     shape = shapes.TOOLPATH_SHAPES["ellipse"]
@@ -324,3 +335,52 @@ def test_composite_curve_closest_points_agree_with_its_parts():
         torch.testing.assert_close(curve(t), foot, rtol=0, atol=1e-9)
     lo, hi = curve.domain
     assert (lo, hi) == (0.0, float(sum(p.num_segments for p in curve.parts)))
+
+
+# ------------------------------------------------------------------ minimax polish
+def _least_squares_sine():
+    """The 16-segment least-squares fit of the bench's sine from its runs, which misses
+    the tolerance by 13 %."""
+    from arcsplines._fit import _run_sequence
+    from arcsplines._init import spline_from_runs
+
+    shape = shapes.TOOLPATH_SHAPES["sine"]
+    data = shape.points()
+    runs = evolution.segment_runs(data, shape.tol, corner_angle=None)
+    family, s = spline_from_runs(_run_sequence(data, runs), runs)
+    field = evolution.GaussNewtonField(family, data, pin_ends=1.0)
+    stopping = evolution.Stopping(tol=shape.tol, max_steps=100)
+    result = evolution.evolve(field, s, stopping=stopping, max_move=0.05 * evolution.extent(data))
+    return shape, data, result
+
+
+def test_the_minimax_polish_meets_a_tolerance_least_squares_misses():
+    shape, data, ls = _least_squares_sine()
+    assert ls.max_error > 1.05 * shape.tol
+    s, t, distances, accepted = evolution.minimax_polish(ls.family, ls.s, data, 20, target=shape.tol)
+    assert accepted > 0
+    curve = ArcSpline(ls.family, s)
+    # Its distances are the curve's, measured independently by dense sampling.
+    assert abs(dense_max_error(curve, data) - float(distances.max())) <= SLACK
+    assert float(distances.max()) <= shape.tol
+    assert float(joint_angles(curve).max()) < 1e-7  # still G1: it moves shape parameters
+
+
+@pytest.mark.parametrize("factor", [1e-6, 1e6])
+def test_the_minimax_polish_does_not_depend_on_the_data_scale(factor):
+    shape, data, ls = _least_squares_sine()
+    ref = evolution.minimax_polish(ls.family, ls.s, data, 5)[2]
+    m, h, k, w, ell = ls.family.split(ls.s)
+    # Scaling the data scales m and ℓ by the factor, h by its root, k by the factor.
+    s_scaled = ls.family.join(m * factor, h * factor ** 0.5, k * factor, w, ell * factor)
+    out = evolution.minimax_polish(ls.family, s_scaled, data * factor, 5)[2]
+    assert torch.allclose(out / factor, ref, rtol=1e-6, atol=1e-9 * shape.tol)
+
+
+def test_the_minimax_polish_never_raises_the_largest_error():
+    shape, data, ls = _least_squares_sine()
+    before = ls.max_error
+    for steps in (1, 3):
+        distances = evolution.minimax_polish(ls.family, ls.s, data, steps)[2]
+        assert float(distances.max()) <= before
+

@@ -183,7 +183,8 @@ def test_options_are_checked_and_corners_accepted():
     for corners in (None, True, False):
         result = phsplines.fit(data, tol=tol, corners=corners, coarsen=False)
         assert result.converged
-    piece = _fit_piece(data, tol, coarsen=False)
+    # fit works on the data moved to their first point (and moves the curve back).
+    piece = _fit_piece(data - data[0], tol, coarsen=False)
     assert isinstance(piece, FitResult) and piece.converged
     assert piece.curve.knots == result.curve.knots
 

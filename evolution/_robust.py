@@ -1,0 +1,126 @@
+"""Robust fitting: M-estimator losses on the orthogonal distances, and gross outliers.
+
+With ``loss="huber"`` or ``"tukey"`` the Gauss–Newton field weighs each data point's
+rows by ψ(d)/d of its current distance d (iteratively reweighted least squares, one
+reweighting per field evaluation), with the scale ``c`` of the loss:
+
+- Huber: ``ρ(d) = d²`` for ``d ≤ c``, ``2 c d − c²`` beyond (weights ``c / d``): far
+  points pull with a constant force instead of one that grows with their distance;
+- Tukey's biweight: ``ρ(d) = c²/3 (1 − (1 − (d/c)²)³)`` for ``d < c``, ``c²/3`` beyond
+  (weights ``(1 − (d/c)²)²``, 0 beyond c): points farther than c do not pull at all.
+
+The stopping rule then judges the tolerance on the points within c of the curve
+(:class:`~evolution.Stopping` ``outlier_distance``); the fits report the others as
+``FitResult.outliers``.  A shape-driven start must not follow an outlier either, so the
+fits take it from the points that :func:`suspect_points` does not suspect.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["LOSSES", "OUTLIER_REACH", "fit_robust", "loss_weights", "loss_values", "suspect_points"]
+
+#: Names of the losses; ``"l2"`` is least squares (every point counts, the default).
+LOSSES = ("l2", "huber", "tukey")
+
+#: The scale c of a robust loss, in tolerances: a point farther than this from the curve
+#: is an outlier (noise within the tolerance, at 3σ, stays well inside it).
+OUTLIER_REACH = 3.0
+
+
+def check_loss(loss: str) -> str:
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    return loss
+
+
+def loss_weights(distances: Tensor, loss: str, scale: float) -> Tensor:
+    """IRLS weights ``ψ(d)/d`` normalised to 1 at d = 0, ``(M,)``."""
+    if loss == "l2":
+        return torch.ones_like(distances)
+    u = distances / scale
+    if loss == "huber":
+        return torch.where(u <= 1, torch.ones_like(u), 1 / u.clamp(min=1))
+    return torch.where(u < 1, (1 - u * u) ** 2, torch.zeros_like(u))
+
+
+def loss_values(distances: Tensor, loss: str, scale: float) -> Tensor:
+    """ρ(d) ``(M,)``, equal to d² near 0 (so that losses compare with least squares)."""
+    if loss == "l2":
+        return distances ** 2
+    if loss == "huber":
+        return torch.where(distances <= scale, distances ** 2, 2 * scale * distances - scale ** 2)
+    u2 = (distances / scale).clamp(max=1) ** 2
+    return scale ** 2 / 3 * (1 - (1 - u2) ** 3)
+
+
+def suspect_points(data: Tensor, reach: float, closed: bool = False, span: int = 3) -> Tensor:
+    """Points that stand off the path of their neighbours, ``(M,)`` bool, from the data
+    alone: for each point, its distances to the chords from its j-th neighbour before to
+    its j-th after (j = 1..span); a point whose median distance exceeds ``reach`` is
+    suspect.  A single outlier is far from every chord across it, its neighbours are
+    near most of theirs (only the chords with the outlier at an end are off).
+
+    Meant for data sampled densely along the curve (a chord across 2·span points stays
+    within ``reach`` of it); where points are sparse, curved parts may be suspected
+    too, and the fit then keeps those that the curve passes within its tolerance."""
+    m = data.shape[0]
+    index = torch.arange(m, device=data.device)
+    gaps = []
+    for j in range(1, span + 1):
+        before, after = index - j, index + j
+        if closed:
+            before, after = before.remainder(m), after.remainder(m)
+        valid = (before >= 0) & (after < m)
+        a, b = data[before.clamp(0, m - 1)], data[after.clamp(0, m - 1)]
+        chord = b - a
+        rel = data - a
+        w = ((rel * chord).sum(1) / (chord * chord).sum(1).clamp(min=torch.finfo(data.dtype).tiny)).clamp(0, 1)
+        gap = (rel - w[:, None] * chord).norm(dim=1)
+        gaps.append(torch.where(valid, gap, torch.full_like(gap, float("nan"))))
+    median = torch.stack(gaps, 1).nanmedian(1).values
+    return torch.nan_to_num(median, nan=0.0) > reach
+
+
+def fit_robust(data: Tensor, tol: float, closed: bool, fit_points, scale: float, name: str,
+               warn: bool = True, started: float | None = None):
+    """A robust fit of ``data (M, d)``: the shape-driven fit of the points that
+    :func:`suspect_points` does not suspect (``fit_points(points) -> FitResult``, a
+    family's ``fit`` with its robust loss of scale ``scale``), then every point measured
+    on the result.  Suspects that the curve passes within ``scale`` are no outliers;
+    if there are such, the fit runs once more with them.  Points beyond ``scale`` are
+    ``outliers``; the tolerance is judged on the rest.
+
+    Returns:
+        :class:`~evolution.FitResult` over all of ``data`` (``t`` and ``distances``
+        ``(M,)``), ``outliers`` the indices discounted."""
+    import time
+    import warnings
+
+    from ._evolve import FitResult
+
+    started = time.perf_counter() if started is None else started
+    suspects = suspect_points(data, scale, closed)
+    for _ in range(2):
+        inner = fit_points(data[~suspects])
+        with torch.no_grad():
+            t, _, distances = inner.curve.closest(data)
+        cleared = suspects & (distances <= scale)
+        if not bool(cleared.any()):
+            break
+        suspects = suspects & ~cleared
+    outlier = distances > scale
+    rest = distances[~outlier]
+    max_error = float(rest.max()) if rest.numel() else 0.0
+    converged = bool(rest.numel()) and max_error <= tol
+    reason = "tolerance" if converged else (inner.reason if inner.reason != "tolerance" else "outliers")
+    out = FitResult(inner.curve, max_error, float(rest.mean()) if rest.numel() else 0.0, converged,
+                    inner.history, reason, inner.nfe, time.perf_counter() - started, t, distances,
+                    inner.stray, inner.corners, torch.nonzero(outlier).flatten())
+    if warn and not converged:
+        warnings.warn(f"{name}: tolerance {tol:.3g} not met ({reason}); max error {max_error:.3g} "
+                      f"of the {int(rest.numel())} points within {scale:.3g} of the curve, "
+                      f"{int(outlier.sum())} outliers beyond", RuntimeWarning, stacklevel=3)
+    return out
