@@ -17,6 +17,9 @@ fits take it from the points that :func:`suspect_points` does not suspect.
 
 from __future__ import annotations
 
+import time
+import warnings
+
 import torch
 from torch import Tensor
 
@@ -96,10 +99,7 @@ def fit_robust(data: Tensor, tol: float, closed: bool, fit_points, scale: float,
     Returns:
         :class:`~evolution.FitResult` over all of ``data`` (``t`` and ``distances``
         ``(M,)``), ``outliers`` the indices discounted."""
-    import time
-    import warnings
-
-    from ._evolve import FitResult
+    from ._evolve import FitResult  # the results module imports the field, which imports this
 
     started = time.perf_counter() if started is None else started
     suspects = suspect_points(data, scale, closed)
