@@ -38,8 +38,10 @@ def three_point_arcs(start: Tensor, through: Tensor, end: Tensor):
     m = 0.5 * (start + end)
     half = 0.5 * (start - end).norm(dim=-1)
     if bool((half <= 0).any()):
-        raise ValueError("an initial primary arc would have coincident end points "
-                         "(repeated data points?)")
+        raise ValueError("an initial primary arc would have coincident end points: the data "
+                         "repeat points, or the path turns back on itself along one line or "
+                         "circle (which one run cannot follow; fit the two ways as separate "
+                         "open curves)")
     e1 = geo._unit(start - end)
     to_start, to_end = start - through, end - through
     side = (through - m) - geo._dot(through - m, e1)[:, None] * e1

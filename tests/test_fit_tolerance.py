@@ -54,10 +54,18 @@ def joint_angles(curve) -> torch.Tensor:
         return torch.zeros(0, dtype=F64)
     j = torch.tensor(joints, dtype=F64)
     with torch.no_grad():
-        left = curve.tangents(j - 1e-9)
-        right = curve.tangents(torch.remainder(j, n) + 1e-9)
-    cos = (left * right).sum(1) / (left.norm(dim=1) * right.norm(dim=1))
-    return torch.acos(cos.clamp(-1, 1))
+        # 1e-12 either side: an arc of large sweep turns fast in its parameter near its
+        # ends, and at 1e-9 that turning alone read as 2.5e-7 rad.
+        left = curve.tangents(j - 1e-12)
+        right = curve.tangents(torch.remainder(j, n) + 1e-12)
+    left = left / left.norm(dim=1, keepdim=True)
+    right = right / right.norm(dim=1, keepdim=True)
+    # atan2 of sine and cosine: acos near 1 would floor the angle at 2e-8.
+    if left.shape[1] == 2:
+        sine = (left[:, 0] * right[:, 1] - left[:, 1] * right[:, 0]).abs()
+    else:
+        sine = torch.linalg.cross(left, right).norm(dim=1)
+    return torch.atan2(sine, (left * right).sum(1))
 
 
 def check_fit(result, data, tol):

@@ -75,6 +75,11 @@ def curves(draw, dims=(2, 3)):
                                   axis=0), axis=1)
     if gaps.min() < 2.0:
         controls = controls + np.arange(n)[:, None] * 2.5 * np.eye(dim)[0]
+    # ... and nearly collinear ones, closed, a path that runs out and back along one line
+    # (refused with a clear error; tests/test_robustness.py).
+    spread = np.linalg.svd(controls - controls.mean(0), compute_uv=False)
+    if closed and spread[1] < 0.2 * spread[0]:
+        controls = controls + 3.0 * np.stack([np.cos(np.arange(n)), np.sin(np.arange(n))], 1) @ np.eye(dim)[:2]
     count = draw(st.integers(120, 300))
     points = smooth_curve(controls, closed, count)
     size = float(2 * (points - points.mean(0)).norm(dim=1).max())

@@ -197,3 +197,10 @@ def test_bad_loss_names_are_refused():
                                                   ("ph", 0.05, "huber")])
 def test_a_robust_fit_names_the_outliers_more_cases(family, fraction, loss):
     test_a_robust_fit_names_the_outliers_and_meets_the_tolerance_on_the_rest(family, fraction, loss)
+
+
+def test_a_closed_path_that_runs_out_and_back_along_a_line_is_refused_clearly():
+    x = torch.cat([torch.linspace(0, 10, 40, dtype=F64), torch.linspace(10, 0, 40, dtype=F64)[1:-1]])
+    data = torch.stack([x, torch.zeros_like(x)], 1)
+    with pytest.raises(ValueError, match="turns back on itself"):
+        arcsplines.fit(data, tol=1e-2, closed=True)
