@@ -40,6 +40,10 @@ _STRAY_SAMPLES = 8
 # Cost of the step's 1-norm beside z (in units of the largest residual): a step of the
 # largest radius in every parameter costs 5e-4.
 _STEP_COST = 1e-2
+# Accepted steps over which the largest distance must fall by 1 % for the polish to go on.
+_CREEP_STEPS = 3
+# Rows whose residual is at least this fraction of the largest enter the program.
+_ACTIVE = 0.5
 _SMALLEST_RADIUS = 1e-9
 
 
@@ -152,14 +156,24 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
     # bench detour 3 tol from its data.
     allowed = max(target, stray(s, t))
     radius = _START_RADIUS
+    reached = [current]
     for _ in range(steps):
         if current <= target:
+            break
+        if len(reached) > _CREEP_STEPS and reached[-1 - _CREEP_STEPS] - current < 0.01 * current:
+            # Creeping (on the 10,000-point helix: 0.2 % a step at a trust radius of 1e-4,
+            # 33 programs, 7 s, and the tolerance still missed): stop.
             break
         e, a, scale = _rows(family, s, torch.cat([t, ends_t]), torch.cat([data, ends_data]))
         # HiGHS's tolerances are absolute: in units of the largest residual the linear
         # program is the same at every scale of the data.
         unit = max(float(np.abs(e).max()), 1e-300)
         e, a = e / unit, a / unit
+        # Only rows near the largest can bind within a trust region: the others stay out
+        # of the program (a fifth of the rows on a smooth fit), and the measurement after
+        # the step still sees every point.
+        active = np.abs(e) >= _ACTIVE
+        e, a = e[active], a[active]
         rows, params = a.shape
         # δ = δ⁺ − δ⁻ with a small cost on |δ|: of the steps that reach the smallest z the
         # shortest, so that the step does not depend on which vertex of a degenerate
@@ -185,6 +199,7 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
                 if worst(trial, d_trial) < current and stray(trial, t_trial) <= allowed:
                     s, t, distances = trial, t_trial, d_trial
                     current = worst(s, distances)
+                    reached.append(current)
                     accepted += 1
                     radius = min(2 * radius, _LARGEST_RADIUS)
                     break
