@@ -93,11 +93,16 @@ class Stopping:
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be a positive number of steps, got {self.patience}")
 
+    def judged(self, distances: Tensor) -> Tensor:
+        """The distances ``(M,)`` the criterion judges: outliers (beyond
+        ``outlier_distance``) count as 0."""
+        if self.outlier_distance is None:
+            return distances
+        return torch.where(distances > self.outlier_distance, torch.zeros_like(distances), distances)
+
     def violations(self, family: ShapeFamily, t: Tensor, distances: Tensor) -> Tensor:
         """``(S,)`` bool: the segments that break the criterion (all False without tol)."""
-        if self.outlier_distance is not None:
-            distances = torch.where(distances > self.outlier_distance, torch.zeros_like(distances),
-                                    distances)
+        distances = self.judged(distances)
         stats = SegmentStats.of(family, t, distances)
         if self.tol is None:
             return torch.zeros_like(stats.count, dtype=torch.bool)

@@ -47,14 +47,6 @@ def _met(stopping: Stopping, result: EvolutionResult) -> bool:
     return stopping.met(result.family, result.t, result.distances)
 
 
-def _judged(stopping: Stopping, distances: Tensor) -> Tensor:
-    """The distances the criterion judges ``(M,)``: outliers (a robust fit's points
-    beyond ``stopping.outlier_distance``) count as 0."""
-    if stopping.outlier_distance is None:
-        return distances
-    return torch.where(distances > stopping.outlier_distance, torch.zeros_like(distances), distances)
-
-
 def _minimax(field: GaussNewtonField, result: EvolutionResult, stopping: Stopping,
              rounds: int, history: list, options: dict) -> tuple[EvolutionResult, int]:
     """Lawson's iteration: raise the weights of the data points with the largest errors
@@ -66,7 +58,7 @@ def _minimax(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
         return result, nfe
     weights = torch.ones_like(result.distances)
     for _ in range(rounds):
-        if _met(stopping, result) or float(_judged(stopping, result.distances).max()) > MINIMAX_REACH * stopping.tol:
+        if _met(stopping, result) or float(stopping.judged(result.distances).max()) > MINIMAX_REACH * stopping.tol:
             break
         if result.reason == "invalid":
             break
@@ -91,7 +83,7 @@ def _evolve_reweighted(field, s, stopping, minimax_rounds, history, options, min
         result, used = _minimax(field, result, stopping, minimax_rounds, history, options)
         nfe += used
     narrow = (stopping.tol is not None and stopping.criterion == "max"
-              and float(_judged(stopping, result.distances).max()) <= MINIMAX_REACH * stopping.tol)
+              and float(stopping.judged(result.distances).max()) <= MINIMAX_REACH * stopping.tol)
     if minimax_steps and narrow and not _met(stopping, result) and result.reason != "invalid":
         family = result.family
         if stopping.outlier_distance is None:
@@ -244,10 +236,10 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
         trial_field = field.replace(family=new_family)
         t, start = field.measure(new_s, new_family)
         reach = COARSEN_REACH * stopping.tol
-        if float(_judged(stopping, start).max()) > reach:
+        if float(stopping.judged(start).max()) > reach:
             # Removals of units that are not neighbours change the curve apart from each
             # other, so one measurement judges each: those far off are needed.
-            peak = SegmentStats.of(new_family, t, _judged(stopping, start)).error_max
+            peak = SegmentStats.of(new_family, t, stopping.judged(start)).error_max
             hopeless = {u for u, segs in zip(chosen, replaced) if segs and float(peak[segs].max()) > reach}
             if hopeless:
                 needed |= hopeless

@@ -54,9 +54,9 @@ def _unit(v: Tensor) -> Tensor:
 def _across(unit: Tensor, residual: Tensor) -> Tensor:
     """Unit directions ``(M, d)`` orthogonal to ``unit`` towards ``residual`` (any such
     direction where the residual has no part across ``unit``)."""
-    across = residual - (residual * unit).sum(1, keepdim=True) * unit
     if unit.shape[1] == 2:
         return torch.stack([-unit[:, 1], unit[:, 0]], 1)
+    across = residual - (residual * unit).sum(1, keepdim=True) * unit
     axis = torch.nn.functional.one_hot(unit.abs().argmin(1), 3).to(unit)
     fallback = axis - (axis * unit).sum(1, keepdim=True) * unit
     small = across.norm(dim=1, keepdim=True) <= 1e-12 * residual.norm(dim=1, keepdim=True).clamp(min=1e-300)
