@@ -127,13 +127,8 @@ class ArcSplineFamily(ShapeFamily):
             if new_point is None:
                 continue
             new_point = torch.as_tensor(new_point).to(s)
-            tangent = geo._unit(control - kept)      # at the kept end, into the arc
-            chord = new_point - kept
-            along = geo._dot(tangent, chord)
-            # The control point lies on the kept end's tangent line and on the chord's
-            # perpendicular bisector.
-            reach = geo._dot(chord, chord) / (2 * along) if float(along) > 0 else torch.zeros_like(along)
-            control_new = kept + reach * tangent
+            # The kept end's tangent, into the arc, and the new control point on it.
+            control_new = geo.tangent_arc_control(kept, geo._unit(control - kept), new_point)
             a_new, b_new = (new_point, kept) if i == 0 else (kept, new_point)
             mid = 0.5 * (a_new + b_new)
             e1 = geo._unit(a_new - b_new)

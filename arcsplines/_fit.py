@@ -12,7 +12,7 @@ from evolution import OUTLIER_REACH, FitResult, GaussNewtonField, Stopping
 from evolution._robust import check_loss
 
 from ._init import initial_spline, spline_from_runs
-from ._merge import merge_biarcs, straighten_primaries
+from ._merge import merge_biarcs, straighten_primaries, tangent_lines
 from ._module import ArcSpline
 
 __all__ = ["MINIMAX_STEPS", "PAPER_METHOD", "bounding_box_diameter", "fit"]
@@ -239,7 +239,11 @@ def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResu
         # A robust fit's outliers (beyond its loss scale) do not hold back a merge.
         kept = data[result.distances <= scale] if robust else data
         s_merged = straighten_primaries(result.family, result.s, kept, tol)
-        s_merged = merge_biarcs(result.family, s_merged, kept, tol, evolution.extent(data))
+        size = evolution.extent(data)
+        s_merged = merge_biarcs(result.family, s_merged, kept, tol, size)
+        s_lined, lined = tangent_lines(result.family, s_merged, kept, tol, size)
+        if bool(lined.any()):
+            s_merged = merge_biarcs(result.family, s_lined, kept, tol, size, fixed=lined)
         if not torch.equal(s_merged, result.s):
             result.s = s_merged
             result.t = result.family.foot_points(s_merged, data)

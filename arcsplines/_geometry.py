@@ -96,6 +96,17 @@ def any_perpendicular(e1: Tensor) -> Tensor:
 
 
 # ------------------------------------------------------------ shape parameters
+def tangent_arc_control(kept: Tensor, tangent: Tensor, point: Tensor) -> Tensor:
+    """The control point ``(..., d)`` of the arc that leaves ``kept (..., d)`` along the
+    unit ``tangent`` and ends at ``point``: on the tangent line, equally far from both
+    ends (on the chord's perpendicular bisector); ``kept`` itself where the point is not
+    ahead of the tangent."""
+    chord = point - kept
+    along = _dot(tangent, chord)
+    reach = torch.where(along > 0, _dot(chord, chord) / (2 * along).clamp(min=_TINY), torch.zeros_like(along))
+    return kept + reach[..., None] * tangent
+
+
 def primary_controls(m: Tensor, h: Tensor, k: Tensor, w: Tensor, frame: Tensor):
     """Control points and weight of primary arcs, eq. (4).
 

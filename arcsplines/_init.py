@@ -176,6 +176,10 @@ _ELL_FACTORS = 2.0 ** torch.linspace(-5, 5, 41)
 _SEARCH_POINTS = 256
 
 
+#: A biarc arc shorter than this fraction of its biarc's chord is a sliver (see below).
+_SLIVER = 1e-3
+
+
 def _best_biarc_lengths(data_seq: Tensor, spans, before, after, guess) -> Tensor:
     """For each biarc ``(B,)``, the ℓ among multiples of ``guess`` whose biarc lies
     closest (in the largest distance) to the data points ``data_seq[lo..hi]`` it spans;
@@ -207,7 +211,12 @@ def _best_biarc_lengths(data_seq: Tensor, spans, before, after, guess) -> Tensor
     for arc in (before, after):
         dist = torch.minimum(dist, distance(*(ex(x) for x in arc)))
     score = dist.max(-1).values
-    valid = (torch.isfinite(score) & (ell > 0) & (lhat > 0) & (w1 > MIN_WEIGHT) & (w2 > MIN_WEIGHT))
+    # Neither arc a sliver: a biarc arc of almost no length is at the edge of the valid
+    # states (its sweep flips with any step), and the evolution could not move from it.
+    span = (ex(a_next) - ex(b)).norm(dim=-1)
+    sliver = torch.minimum((joint - ex(b)).norm(dim=-1), (ex(a_next) - joint).norm(dim=-1)) < _SLIVER * span
+    valid = (torch.isfinite(score) & (ell > 0) & (lhat > 0) & (w1 > MIN_WEIGHT) & (w2 > MIN_WEIGHT)
+             & ~sliver)
     score = torch.where(valid, score, torch.full_like(score, torch.inf))
     best = score.argmin(1)
     chosen = ell.gather(1, best[:, None])[:, 0]

@@ -19,7 +19,7 @@ from . import _geometry as geo
 from ._family import MIN_WEIGHT, ArcSplineFamily
 
 __all__ = ["STRAIGHT_SAGITTA", "continuing_lengths", "merge_biarcs", "segment_sagittas",
-           "straight_lengths", "straighten_primaries"]
+           "straight_lengths", "straighten_primaries", "tangent_lines"]
 
 _GRID = 2.0 ** torch.linspace(-10, 10, 201)
 _BISECTIONS = 60
@@ -27,7 +27,7 @@ _BISECTIONS = 60
 #: Arcs that lie within this fraction of the tolerance of their chords are made exact
 #: lines where the tolerance still holds (a straight run is a line, not an arc of radius
 #: 10⁷ that a least-squares fit left slightly bent).
-STRAIGHT_SAGITTA = 0.1
+STRAIGHT_SAGITTA = 0.3
 
 
 def _signed_offset(p: Tensor, centre: Tensor, radius: Tensor, normal: Tensor, line_point: Tensor,
@@ -214,7 +214,7 @@ def straighten_primaries(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: 
 
 
 def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
-                 size: float, sagitta: float = STRAIGHT_SAGITTA) -> Tensor:
+                 size: float, sagitta: float = STRAIGHT_SAGITTA, fixed: Tensor | None = None) -> Tensor:
     """Move biarcs' ℓ so that one of their arcs continues a neighbouring primary arc,
     wherever every data point stays within ``tol`` of the curve; then, in the plane, make
     the arcs of the other biarcs that lie within ``sagitta · tol`` of their chords exact
@@ -228,6 +228,7 @@ def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
     Args:
         family, s: the fitted curve; data: ``(M, d)``; tol: the tolerance; size: the
             data's extent (sets the exactness of a continuation).
+        fixed: ``(n_biarcs,)`` bool, biarcs to leave as they are.
 
     Returns:
         the new ``s (P,)`` (the old one where nothing could merge).
@@ -244,7 +245,7 @@ def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
     straight_first = torch.where((bent_first > 0) & (bent_first <= sagitta * tol), straight_first, nan)
     straight_second = torch.where((bent_second > 0) & (bent_second <= sagitta * tol), straight_second, nan)
     current = s
-    merged = torch.zeros(nb, dtype=torch.bool, device=s.device)
+    merged = torch.zeros(nb, dtype=torch.bool, device=s.device) if fixed is None else fixed.clone()
 
     def owners(over):
         # Biarc i owns segments 3i + 1 and 3i + 2; a violation on a neighbouring
@@ -262,3 +263,100 @@ def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
                                      apply, owners)
         merged |= kept
     return current
+
+
+def tangent_lines(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
+                  size: float) -> tuple[Tensor, Tensor]:
+    """Make biarcs that run nearly straight between two primary arcs exact lines: the
+    common tangent of the two circles, each primary arc lengthened or shortened along its
+    own circle to its tangent point (a straight side between two rounded corners).  A
+    least-squares fit leaves such a side slightly bent, or bent at one end and continuing
+    a corner's circle at the other, which neither :func:`straighten_primaries` nor
+    :func:`merge_biarcs` can make a line: the line must touch both circles.  Planar
+    curves only; kept where every data point stays within ``tol``.
+
+    Returns:
+        the new ``s (P,)`` and the ``(n_biarcs,)`` mask of the biarcs made lines (for
+        :func:`merge_biarcs`'s ``fixed``: their primaries moved, so the other biarcs of
+        those primaries may merge again).
+    """
+    nb, n = family.num_biarcs, family.primaries
+    none = torch.zeros(nb, dtype=torch.bool, device=s.device)
+    if nb == 0 or family.dim != 2:
+        return s, none
+    m, h, k, w, ell = family.split(s)
+    a, c, b, wt = geo.primary_controls(m, h, k, w, family.frames)
+    mid, ex, ey, half, sin_phi = geo.arc_frame(a, c, b, wt)
+    radius = half / sin_phi.clamp(min=1e-300)
+    centre = mid - ey * (radius * wt)[:, None]
+    travel = geo._unit(c - a) * torch.sign(wt)[:, None]
+    rel = a - centre
+    sense = torch.sign(rel[:, 0] * travel[:, 1] - rel[:, 1] * travel[:, 0])      # +1: turns left
+    first = torch.arange(nb, device=s.device)
+    second = (first + 1) % n
+    # The common tangent d with the travel direction of both circles: the tangent points
+    # are c − ν r perp(d), and their difference must be along d.
+    gap = centre[second] - centre[first]
+    rho = sense[second] * radius[second] - sense[first] * radius[first]
+    reach = gap.norm(dim=1)
+    arcs = (sin_phi[first] > 1e-12) & (sin_phi[second] > 1e-12) & (rho.abs() < reach)
+    theta = torch.atan2(gap[:, 1], gap[:, 0]) - torch.asin((rho / reach.clamp(min=1e-300)).clamp(-1, 1))
+    d = torch.stack([torch.cos(theta), torch.sin(theta)], 1)
+    touch_first = centre[first] - (sense * radius)[first, None] * geo.perp2(d)
+    touch_second = centre[second] - (sense * radius)[second, None] * geo.perp2(d)
+    # Only a biarc that already runs close to that line: its points within tol of it.
+    u = torch.linspace(0, 2, 17, dtype=s.dtype, device=s.device)
+    along = family.points(s, (3 * first[:, None] + 1 + u).reshape(-1)).reshape(nb, -1, 2)
+    off = along - touch_first[:, None]
+    deviation = (d[:, None, 0] * off[..., 1] - d[:, None, 1] * off[..., 0]).abs().amax(1)
+    candidates = arcs & (deviation <= tol)
+    if not bool(candidates.any()):
+        return s, none
+
+    def apply(state, mask):
+        sm, sh, sk, sw, sell = family.split(state)
+        sa, _, sb, _ = geo.primary_controls(sm, sh, sk, sw, family.frames)
+        new_a, new_b = sa.clone(), sb.clone()
+        new_b[first[mask]] = touch_first[mask]
+        new_a[second[mask]] = touch_second[mask]
+        moved = torch.unique(torch.cat([first[mask], second[mask]]))
+        out_m, out_h, out_k, out_w = sm.clone(), sh.clone(), sk.clone(), sw.clone()
+        pa, pb = new_a[moved], new_b[moved]
+        tangent = sense[moved, None] * geo.perp2(geo._unit(pa - centre[moved]))
+        control = geo.tangent_arc_control(pa, tangent, pb)
+        middle = 0.5 * (pa + pb)
+        u1 = geo._unit(pa - pb)
+        anchor = family.frames[moved][:, :, 0]
+        out_m[moved] = middle
+        out_h[moved] = (0.5 * (pa - pb).norm(dim=1)).sqrt()
+        out_k[moved] = geo._dot(control - middle, geo.perp2(u1))
+        out_w[moved] = torch.atan2(anchor[:, 0] * u1[:, 1] - anchor[:, 1] * u1[:, 0],
+                                   geo._dot(anchor, u1))[:, None]
+        # Between tangents along the chord every biarc is straight; ℓ = chord / 4 puts
+        # its joint at the middle (ℓ̂ = chord / 2 − ℓ must stay positive).
+        out_ell = sell.clone()
+        out_ell[mask] = 0.25 * (touch_second[mask] - touch_first[mask]).norm(dim=1)
+        return family.join(out_m, out_h, out_k, out_w, out_ell)
+
+    # Each candidate alone must give what it promises (its primaries still the arcs they
+    # were, on their circles, the biarc straight), else it is not one.
+    for i in torch.nonzero(candidates)[:, 0].tolist():
+        alone = torch.zeros_like(candidates)
+        alone[i] = True
+        trial = apply(s, alone)
+        bent = segment_sagittas(family, trial)
+        straight = bool(bent[3 * i + 1: 3 * i + 3].abs().max() <= 1e-9 * size)
+        ends = family.points(trial, torch.tensor([3.0 * i + 1, 3.0 * i + 3], dtype=s.dtype, device=s.device))
+        exact = bool((ends[0] - touch_first[i]).norm() <= 1e-9 * size
+                     and (ends[1] - touch_second[i]).norm() <= 1e-9 * size)
+        if not (straight and exact and family.is_valid(trial) and bool(torch.isfinite(trial).all())):
+            candidates[i] = False
+    if not bool(candidates.any()):
+        return s, none
+
+    def owners(over):
+        # Moving a primary's ends reshapes it and the biarcs beside it.
+        near = torch.cat([over + shift for shift in range(-3, 4)]).remainder(family.num_segments)
+        return torch.div(near - 1, 3, rounding_mode="floor")
+
+    return _keep_within(family, s, data, tol, candidates, apply, owners)

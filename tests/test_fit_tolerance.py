@@ -174,13 +174,28 @@ def test_a_rounded_rectangle_is_its_four_lines_and_four_arcs():
     assert result.stray < 2 * TOL
 
 
-def test_a_densely_sampled_rounded_rectangle_is_its_four_lines_and_four_arcs():
+def _evenly_along(pieces, count):
+    """``count`` points at equal arc-length steps along a closed chain of pieces, the
+    first at its start."""
+    lengths = torch.tensor([shapes.piece_length(p) for p in pieces], dtype=torch.float64)
+    starts = torch.cat([lengths.new_zeros(1), lengths.cumsum(0)[:-1]])
+    s = torch.arange(count, dtype=torch.float64) * float(lengths.sum()) / count
+    which = (torch.searchsorted(starts, s, right=True) - 1).tolist()
+    return torch.cat([shapes.piece_points(pieces[j], ((s[i] - starts[j]) / lengths[j]).reshape(1))
+                      for i, j in enumerate(which)])
+
+
+@pytest.mark.parametrize("size", [(60.0, 30.0, 5.0, 400), (60.0, 30.0, 5.0, 1000), (30.0, 16.0, 3.0, 320)])
+def test_a_densely_sampled_rounded_rectangle_is_its_four_lines_and_four_arcs(size):
     # CAM output at a fixed step: a least-squares fit leaves the sides slightly bent
-    # (arcs of radius 10^6-10^7), which the finishing pass makes exact lines.
-    shape = shapes.TOOLPATH_SHAPES["rounded_rect"]
-    data = shape.points()
-    result = arcsplines.fit(data, tol=shape.tol, closed=True)
-    check_fit(result, data, shape.tol)
+    # (arcs of radius 10^4-10^7), which the finishing pass makes exact lines; where a
+    # side ran between two corner arcs as a biarc, only the circles' common tangent
+    # (tangent_lines) made it a line.  At 1,000 points the start had a biarc arc of
+    # length 4e-4 whose sweep flipped with any step: the fit stalled at 9 tol.
+    width, height, radius, count = size
+    data = _evenly_along(shapes.rounded_rectangle_pieces(width, height, radius), count)
+    result = arcsplines.fit(data, tol=shapes.TOL, closed=True)
+    check_fit(result, data, shapes.TOL)
     kinds = [p["kind"] for p in result.pieces()]
     assert len(kinds) == 8 and kinds.count("line") == 4 and kinds.count("arc") == 4
 
