@@ -285,6 +285,18 @@ def split_parameter(w: Tensor, fraction: Tensor) -> Tensor:
     return first / (first + second)
 
 
+def sweep_fraction(w: Tensor, u: Tensor) -> Tensor:
+    """Inverse of :func:`split_parameter`: the fraction of its sweep (and so of its
+    length) that an arc of weight ``w`` has covered at local parameter ``u``, ``(...)``.
+
+    From ``u/(1−u) = sin(fφ) / sin((1−f)φ)``: ``tan(fφ) = u sin φ / (1 − u + u cos φ)``;
+    a line (φ = 0) is parameterised proportionally to length.
+    """
+    phi = torch.acos(w.clamp(-1.0, 1.0))
+    angle = torch.atan2(u * torch.sin(phi), 1 - u + u * w)
+    return torch.where(phi > 0, angle / torch.where(phi > 0, phi, torch.ones_like(phi)), u)
+
+
 def split_arcs(a: Tensor, c: Tensor, b: Tensor, w: Tensor, u: Tensor):
     """Split rational quadratic segments at ``u: (...)`` by de Casteljau in homogeneous
     coordinates; both halves are returned in standard form (end weights 1).

@@ -8,6 +8,7 @@ from torch import Tensor
 from evolution.curve import Curve
 
 from . import _geometry as geo
+from . import _offset
 from ._family import ArcSplineFamily
 
 __all__ = ["ArcSpline"]
@@ -55,21 +56,52 @@ class ArcSpline(Curve):
         return self.segment_lengths().sum()
 
     @torch.no_grad()
-    def point_at_length(self, length) -> Tensor:
-        """Points ``(N, d)`` at arc lengths ``length: (N,)`` from the start, exactly
-        (no numerical inversion: within an arc the length is proportional to the angle,
-        and the angle gives the rational parameter in closed form)."""
-        length = torch.as_tensor(length, dtype=self.s.dtype, device=self.s.device).reshape(-1)
+    def arc_length(self, t) -> Tensor:
+        """Arc length from the start to ``t: (N,)``, ``(N,)``, exact: the lengths of the
+        segments before plus the swept fraction of the segment ``t`` lies on (within an arc
+        the length is proportional to the angle, which the rational parameter gives in
+        closed form).  ``t = S`` of a closed curve is its whole length."""
+        t = self._t(t)
+        seg = self.family.segment_index(t)
+        u = (t - seg.to(t.dtype)).clamp(0.0, 1.0)
         seg_len = self.segment_lengths()
-        total = seg_len.sum()
-        if bool(((length < 0) | (length > total * (1 + 1e-12))).any()):
-            raise ValueError(f"arc lengths must lie in [0, {float(total)}]")
+        before = torch.cat([seg_len.new_zeros(1), seg_len.cumsum(0)[:-1]])
+        w = self.family.controls(self.s).w
+        return before[seg] + geo.sweep_fraction(w[seg], u) * seg_len[seg]
+
+    @torch.no_grad()
+    def parameter_at_length(self, length) -> Tensor:
+        """Curve parameters ``t (N,)`` at arc lengths ``length: (N,)`` from the start, in
+        closed form (the inverse of :meth:`arc_length`); a length outside ``[0, L]`` is a
+        ``ValueError``."""
+        length = self._lengths(length)
+        seg_len = self.segment_lengths()
         cum = torch.cat([seg_len.new_zeros(1), seg_len.cumsum(0)])
         seg = (torch.searchsorted(cum, length, right=True) - 1).clamp(0, self.num_segments - 1)
         fraction = ((length - cum[seg]) / seg_len[seg].clamp(min=1e-300)).clamp(0, 1)
+        u = geo.split_parameter(self.family.controls(self.s).w[seg], fraction)
+        return seg.to(length.dtype) + u
+
+    @torch.no_grad()
+    def curvature(self, t) -> Tensor:
+        """Curvature ``(N,)`` at ``t: (N,)``, exact: ``1/r`` of the segment's circle, 0 on
+        a line.  In the plane it is signed, positive where the curve turns left
+        (counter-clockwise); in space it is ``≥ 0``.  At a joint, the next segment's."""
+        t = self._t(t)
+        seg, _ = self.family.locate(t)
         ctl = self.family.controls(self.s)
-        u = geo.split_parameter(ctl.w[seg], fraction)
-        return self.family.points(self.s, seg.to(self.s.dtype) + u)
+        _, _, _, half, sin_phi = geo.arc_frame(ctl.a, ctl.c, ctl.b, ctl.w)
+        kappa = sin_phi / half.clamp(min=1e-300)
+        if self.dim == 2:
+            # The start tangent is 2w(c − a); the arc lies to its left iff it turns left.
+            chord, leg = ctl.b - ctl.a, ctl.c - ctl.a
+            kappa = kappa * torch.sign(ctl.w * (leg[:, 0] * chord[:, 1] - leg[:, 1] * chord[:, 0]))
+        return kappa[seg]
+
+    def offset(self, d) -> list[dict]:
+        """The exact offset at signed distance ``d`` (positive to the left of the direction
+        of travel), trimmed of self-intersections, as pieces (:func:`arcsplines.offset`)."""
+        return _offset.offset(self, d)
 
     @torch.no_grad()
     def segments(self) -> list[dict]:

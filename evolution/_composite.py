@@ -17,11 +17,12 @@ from torch import Tensor, nn
 
 from ._diagnostics import stray_distance, stray_limit
 from ._evolve import FitResult, StepRecord
+from .curve import ArcLength
 
 __all__ = ["CompositeCurve", "corner_pieces", "fit_with_corners"]
 
 
-class CompositeCurve(nn.Module):
+class CompositeCurve(ArcLength, nn.Module):
     """Curves ``parts`` (each with its own domain ``(0, S_i)``) joined end to start:
     part ``i`` covers ``[o_i, o_i + S_i]`` of one domain ``(0, Σ S_i)``, with joints that
     are G0 only (corners).  A closed composite joins the last part's end to the first's
@@ -63,37 +64,71 @@ class CompositeCurve(nn.Module):
         inner = tuple(float(o) for o in self.offsets[1:-1])
         return ((0.0,) + inner) if self.closed else inner
 
-    def _locate(self, t: Tensor) -> tuple[Tensor, Tensor]:
+    def _t(self, t) -> Tensor:
+        p0 = self.parts[0].s
+        return torch.as_tensor(t, dtype=p0.dtype, device=p0.device).reshape(-1)
+
+    def _locate(self, t: Tensor, wrap: bool = True) -> tuple[Tensor, Tensor]:
         """Part index and local parameter of ``t: (N,)``; a joint belongs to the part
-        that starts there (the last end to the last part)."""
-        if self.closed:
+        that starts there (the last end to the last part).  ``wrap=False`` keeps a
+        closed curve's end ``t = S`` at the last part's end (arc lengths)."""
+        if self.closed and wrap:
             t = torch.remainder(t, float(self.num_segments))
         bounds = torch.tensor(self.offsets[1:-1], dtype=t.dtype, device=t.device)
         part = torch.bucketize(t, bounds, right=True)
         start = torch.tensor(self.offsets[:-1], dtype=t.dtype, device=t.device)[part]
         return part, t - start
 
-    def _map(self, t, method: str) -> Tensor:
-        p0 = self.parts[0].s
-        t = torch.as_tensor(t, dtype=p0.dtype, device=p0.device).reshape(-1)
-        part, local = self._locate(t)
+    def _by_part(self, part: Tensor, local: Tensor, method: str, *shape: int) -> Tensor:
+        """``method`` of each part at its own parameters ``local (N,)``: ``(N, *shape)``."""
         out = None
         for i, curve in enumerate(self.parts):
             mask = part == i
             if bool(mask.any()):
                 values = getattr(curve, method)(local[mask])
                 if out is None:
-                    out = values.new_zeros(t.shape[0], values.shape[1])
+                    out = values.new_zeros((local.shape[0],) + values.shape[1:])
                 out[mask] = values
-        return out if out is not None else p0.new_zeros(0, self.dim)
+        return out if out is not None else self.parts[0].s.new_zeros((0, *shape))
+
+    def _map(self, t, method: str, *shape: int) -> Tensor:
+        return self._by_part(*self._locate(self._t(t)), method, *shape)
 
     def forward(self, t) -> Tensor:
         """Points ``(N, d)`` at ``t: (N,)``."""
-        return self._map(t, "forward")
+        return self._map(t, "forward", self.dim)
 
     def tangents(self, t) -> Tensor:
         """``∂x/∂t`` ``(N, d)`` at ``t: (N,)`` (at a corner: the next part's)."""
-        return self._map(t, "tangents")
+        return self._map(t, "tangents", self.dim)
+
+    def curvature(self, t) -> Tensor:
+        """The parts' curvature ``(N,)`` at ``t: (N,)`` (at a corner: the next part's)."""
+        return self._map(t, "curvature")
+
+    def _part_lengths(self) -> tuple[Tensor, Tensor]:
+        """Each part's length and the arc length at its start, ``(parts,)`` each."""
+        lengths = torch.stack([curve.length().detach() for curve in self.parts])
+        return lengths, torch.cat([lengths.new_zeros(1), lengths.cumsum(0)[:-1]])
+
+    @torch.no_grad()
+    def arc_length(self, t) -> Tensor:
+        """Arc length from the start to ``t: (N,)``, ``(N,)``: the parts before plus the
+        part's own (exact as the parts' are); ``t = S`` of a closed curve is its length."""
+        part, local = self._locate(self._t(t), wrap=False)
+        return self._part_lengths()[1][part] + self._by_part(part, local, "arc_length")
+
+    @torch.no_grad()
+    def parameter_at_length(self, length) -> Tensor:
+        """Curve parameters ``t (N,)`` at arc lengths ``length: (N,)`` from the start (the
+        parts' own inversions); a length outside ``[0, L]`` is a ``ValueError``."""
+        length = self._lengths(length)
+        lengths, starts = self._part_lengths()
+        part = (torch.searchsorted(starts, length, right=True) - 1).clamp(0, len(self.parts) - 1)
+        # Within each part's own length exactly, whatever the rounding of the sums.
+        local = torch.minimum((length - starts[part]).clamp(min=0), lengths[part])
+        offsets = torch.tensor(self.offsets[:-1], dtype=length.dtype, device=length.device)
+        return offsets[part] + self._by_part(part, local, "parameter_at_length")
 
     def closest(self, q) -> tuple[Tensor, Tensor, Tensor]:
         """Global closest points to ``q: (K, d)``: ``t (K,)``, foot points, distances."""

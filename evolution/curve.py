@@ -2,16 +2,72 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor, nn
 
 from ._data import as_points
 from .family import ShapeFamily
 
-__all__ = ["Curve"]
+__all__ = ["ArcLength", "Curve"]
 
 
-class Curve(nn.Module):
+class ArcLength:
+    """Arc-length views shared by every curve (family curves and
+    :class:`~evolution.CompositeCurve`), built on the curve's own exact ``length()``,
+    ``parameter_at_length(length)`` and ``forward(t)``."""
+
+    def _lengths(self, length) -> Tensor:
+        """``length`` as a tensor ``(N,)`` in the curve's dtype, checked to lie in
+        ``[0, L]`` and clamped there (a rounding beyond either end is accepted)."""
+        total = self.length().detach()
+        length = torch.as_tensor(length, dtype=total.dtype, device=total.device).reshape(-1)
+        if not bool(torch.isfinite(length).all()):
+            raise ValueError("arc lengths must be finite")
+        slack = 1e-12 * float(total)
+        if length.numel() and bool(((length < -slack) | (length > total + slack)).any()):
+            raise ValueError(f"arc lengths must lie in [0, {float(total)!r}] (the curve's length), "
+                             f"got values in [{float(length.min())!r}, {float(length.max())!r}]")
+        return length.clamp(min=0).minimum(total)
+
+    @torch.no_grad()
+    def point_at_length(self, length) -> Tensor:
+        """Points ``(N, d)`` at arc lengths ``length: (N,)`` from the start
+        (:meth:`parameter_at_length`, then the curve there)."""
+        return self(self.parameter_at_length(length))
+
+    @torch.no_grad()
+    def resample(self, count: int | None = None, spacing: float | None = None) -> Tensor:
+        """Points ``(count, d)`` at equal arc-length steps along the curve, both ends
+        included; a closed curve's start is not repeated at its end.
+
+        Args:
+            count: how many points (at least 2; 1 for a closed curve).
+            spacing: instead of ``count``, the largest arc length between neighbours; the
+                step taken is ``L / ceil(L / spacing)``, so that the ends are hit exactly.
+        """
+        if (count is None) == (spacing is None):
+            raise ValueError("resample needs exactly one of count and spacing")
+        ref = self.length().detach()
+        total = float(ref)
+        if spacing is not None:
+            spacing = float(spacing)
+            if not (math.isfinite(spacing) and spacing > 0):
+                raise ValueError(f"spacing must be a positive length, got {spacing}")
+            # A length that is a whole number of spacings up to rounding takes that number.
+            gaps = max(1, math.ceil(total / spacing * (1 - 1e-12)))
+            count = gaps if self.closed else gaps + 1
+        if int(count) != count or count < (1 if self.closed else 2):
+            raise ValueError(f"count must be an integer of at least {1 if self.closed else 2}, "
+                             f"got {count}")
+        count = int(count)
+        gaps = count if self.closed else count - 1
+        lengths = torch.linspace(0.0, total, gaps + 1, dtype=ref.dtype, device=ref.device)[:count]
+        return self.point_at_length(lengths)
+
+
+class Curve(ArcLength, nn.Module):
     """The curve ``(family, s)`` with ``s`` an ``nn.Parameter``.
 
     ``forward`` and the foot points of :meth:`closest` are differentiable in ``s`` (at

@@ -9,9 +9,12 @@ from torch import Tensor
 
 from evolution.curve import Curve
 
-from ._family import PHSplineFamily
+from ._family import PHSplineFamily, _poly_eval
 
 __all__ = ["PHSpline"]
+
+#: Newton steps at most when inverting the arc length (bisection alone needs ~60).
+_NEWTON_STEPS = 100
 
 
 class PHSpline(Curve):
@@ -64,6 +67,60 @@ class PHSpline(Curve):
     def arc_length(self, t) -> Tensor:
         """Arc length from the start to ``t``: ``(N,)``, exact."""
         return self.family.arc_length(self.s, self._t(t))
+
+    @torch.no_grad()
+    def parameter_at_length(self, length) -> Tensor:
+        """Curve parameters ``t (N,)`` at arc lengths ``length: (N,)`` from the start, exact
+        up to rounding; a length outside ``[0, L]`` is a ``ValueError``.
+
+        The arc length is a polynomial in the knot parameter on each span, non-decreasing
+        (its derivative σ = α² + β² is ≥ 0): each length's span is found from the span
+        ends' lengths and the polynomial inverted there by Newton steps, safeguarded by
+        a bracket that bisects where a step would leave it (near σ = 0)."""
+        length = self._lengths(length)
+        s = self.s.detach()
+        n = self.num_segments
+        ends = self.family.arc_length(s, torch.arange(n + 1, dtype=s.dtype, device=s.device))
+        j = (torch.searchsorted(ends, length, right=True) - 1).clamp(0, n - 1)
+        lo = j.to(s.dtype)
+        hi = lo + 1
+        rise = ends[j + 1] - ends[j]
+        t = lo + ((length - ends[j]) / rise.clamp(min=torch.finfo(s.dtype).tiny)).clamp(0.0, 1.0)
+        resolution = 4 * torch.finfo(s.dtype).eps * max(1, n)
+        # Bisection alone halves the bracket each step; this bounds the worst case.
+        for _ in range(_NEWTON_STEPS):
+            miss = self.family.arc_length(s, t) - length
+            lo = torch.where(miss < 0, t, lo)
+            hi = torch.where(miss > 0, t, hi)
+            slope = self.family.tangents(s, t).norm(dim=1)            # d(arc length)/dt
+            step = t - miss / torch.where(slope > 0, slope, torch.ones_like(slope))
+            ok = (slope > 0) & (step > lo) & (step < hi)
+            new = torch.where(miss == 0, t, torch.where(ok, step, 0.5 * (lo + hi)))
+            done = bool(((new - t).abs() <= resolution).all())
+            t = new
+            if done:
+                break
+        return t
+
+    @torch.no_grad()
+    def curvature(self, t) -> Tensor:
+        """Signed curvature ``(N,)`` at ``t: (N,)`` (positive where the curve turns left),
+        exact from the preimage: with ``c'(u) = z²`` and ``c'' = 2 z z'``,
+        ``κ = 2(α β' − α' β) / σ²`` (derivatives in the knot parameter ``u``); infinite
+        or undefined where σ = 0."""
+        t = self._t(t)
+        fam = self.family
+        a, b = fam._preimage_polys(self.s)                             # (S, k) in w = t − j
+        pre = torch.stack([a, b], dim=-1)                              # (S, k, 2)
+        power = torch.arange(1, fam.order, dtype=pre.dtype, device=pre.device)
+        slope = pre[:, 1:] * power[None, :, None]                      # d/dw
+        j, w = fam.locate(t)
+        ab = _poly_eval(pre[j], w)
+        dab = _poly_eval(slope[j], w) if fam.order > 1 else torch.zeros_like(ab)
+        # d/du = d/dw / h_j, h_j the span's width in u.
+        dab = dab / fam._c(self.s)["width"][j, None]
+        sigma = (ab * ab).sum(1)
+        return 2 * (ab[:, 0] * dab[:, 1] - dab[:, 0] * ab[:, 1]) / (sigma * sigma)
 
     def bezier_control_points(self) -> Tensor:
         """Bézier control points of each span ``(S, 2k, 2)``; a PH cubic span (order 2) is
