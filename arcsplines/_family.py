@@ -81,6 +81,15 @@ class ArcSplineFamily(ShapeFamily):
         return (f"ArcSplineFamily({kind}, dim={self.dim}, primaries={self.primaries}, "
                 f"segments={self.num_segments})")
 
+    def spec(self) -> dict:
+        """``{"frames": (n, d, d) nested lists, "closed": bool}``: the chart anchors are
+        topology here (they fix what the state means), so they are saved exactly."""
+        return {"frames": self.frames.tolist(), "closed": self.closed}
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "ArcSplineFamily":
+        return cls(torch.tensor(spec["frames"], dtype=torch.float64), bool(spec["closed"]))
+
     def with_frames(self, frames: Tensor) -> "ArcSplineFamily":
         return ArcSplineFamily(frames, self.closed)
 

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["as_points", "extent", "grid_step", "warn_if_below_resolution"]
+__all__ = ["as_points", "densify", "extent", "grid_step", "warn_if_below_resolution"]
 
 
 def as_points(points, *, dims=(2, 3), min_points: int = 3, name: str = "points") -> Tensor:
@@ -97,3 +97,29 @@ def warn_if_below_resolution(points: Tensor, tol: float, name: str, stacklevel: 
                       f"quantisation error: the fit follows the grid's steps, not the shape; "
                       f"a tolerance of {0.5 * step:.3g} or more suits these data",
                       RuntimeWarning, stacklevel=stacklevel)
+
+
+def densify(points, spacing: float, closed: bool = False) -> Tensor:
+    """The polyline through ``points (M, d)`` with points inserted at equal steps along
+    every edge longer than ``spacing``, so that no edge is: ``(M', d)``, the original
+    points kept (a closed polyline also fills its closing edge, without repeating the
+    first point).
+
+    A fit meets its tolerance at the data points; where the data are a path (G-code
+    moves: a straight side is one long move), every point of each edge is data, and a
+    curve that meets the ends of a long edge may bow away from its middle.
+    """
+    data = as_points(points, min_points=1)
+    if not spacing > 0:
+        raise ValueError(f"spacing must be positive, got {spacing}")
+    ends = torch.roll(data, -1, 0) if closed else data[1:]
+    starts = data if closed else data[:-1]
+    if starts.shape[0] == 0:
+        return data
+    counts = torch.ceil((ends - starts).norm(dim=1) / spacing).clamp(min=1).long()
+    edge = torch.repeat_interleave(torch.arange(starts.shape[0], device=data.device), counts)
+    first = torch.repeat_interleave(counts.cumsum(0) - counts, counts)
+    u = ((torch.arange(int(counts.sum()), device=data.device) - first).to(data.dtype)
+         / torch.repeat_interleave(counts, counts).to(data.dtype))
+    inner = starts[edge] + u[:, None] * (ends - starts)[edge]
+    return inner if closed else torch.cat([inner, data[-1:]])

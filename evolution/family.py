@@ -147,6 +147,16 @@ class ShapeFamily(abc.ABC):
         not change; the default does nothing."""
         return self, s
 
+    def spec(self) -> dict:
+        """The topology as plain JSON values, from which :meth:`from_spec` rebuilds an
+        equal family (curves are saved as ``spec`` and ``s``)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot describe its topology")
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "ShapeFamily":
+        """The family :meth:`spec` describes."""
+        raise NotImplementedError(f"{cls.__name__} cannot be rebuilt from a spec")
+
     def translate(self, s: Tensor, offset: Tensor) -> Tensor:
         """The state of the same curve moved by ``offset (d,)``: ``points(translate(s, o), t)
         == points(s, t) + o``.  The fits use it to work on centred data (what is lost to

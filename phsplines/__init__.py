@@ -17,10 +17,11 @@ curve is ``c(u) = (x0, y0) + ∫ z²``: PH cubics for ``k = 2``.  Public pieces:
 """
 
 from ._family import PHSplineFamily
+from ._files import fit_many, load
 from ._fit import (fit, initial_line, initial_tangent, length_regularizer,
                    tikhonov_regularizer)
 from ._knots import shape_knots
 from ._module import PHSpline
 
-__all__ = ["PHSpline", "PHSplineFamily", "fit", "initial_line", "initial_tangent",
+__all__ = ["fit_many", "load", "PHSpline", "PHSplineFamily", "fit", "initial_line", "initial_tangent",
            "length_regularizer", "shape_knots", "tikhonov_regularizer"]

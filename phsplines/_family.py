@@ -119,6 +119,14 @@ class PHSplineFamily(ShapeFamily):
     def __repr__(self) -> str:
         return f"PHSplineFamily(order={self.order}, segments={self.num_segments}, knots={list(self.knots)})"
 
+    def spec(self) -> dict:
+        """``{"order": k, "knots": [...]}``."""
+        return {"order": self.order, "knots": list(self.knots)}
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "PHSplineFamily":
+        return cls(int(spec["order"]), spec["knots"])
+
     def __eq__(self, other) -> bool:
         return (isinstance(other, PHSplineFamily) and other.order == self.order
                 and np.array_equal(other._knots, self._knots))

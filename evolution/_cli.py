@@ -1,0 +1,329 @@
+"""The command line both families install (``arcsplines fit``, ``phsplines fit``): point
+files or G-code in, the fitted curves out in the format the output's extension names.
+
+Exit status: 0 when every curve met the tolerance, 1 when some did not (the files are
+still written; G-code keeps those paths' original moves), 2 on bad input or usage, with a
+one-line message on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from ._data import densify
+from ._export import write_dxf, write_svg
+from ._files import read_points, save_curves
+from ._many import fit_many
+
+__all__ = ["GCODE_SUFFIXES", "POINT_SUFFIXES", "main"]
+
+GCODE_SUFFIXES = (".gcode", ".gco", ".g", ".nc", ".ngc", ".tap")
+POINT_SUFFIXES = (".csv", ".txt", ".xyz", ".dat", ".npy")
+_OUTPUTS = (".json", ".svg", ".dxf", ".png") + GCODE_SUFFIXES
+
+#: The tolerance of G-code input when ``--tol`` is not given, in the file's units: the
+#: ±0.025 mm that slicers' arc welders use by default.
+GCODE_TOL = 0.025
+
+#: Moves of G-code input are sampled this many tolerances apart for the fit: between
+#: samples a curve within tol of both bends away by at most h²/8R more (1e-5 mm for
+#: h = 0.25 mm and R = 1 mm).
+GCODE_SPACING = 10.0
+
+
+class _Fail(Exception):
+    """A one-line message for the user (bad input, usage)."""
+
+
+def _parser(name: str, family_help: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=name, description=f"Fit {family_help} to ordered points.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    fit = commands.add_parser(
+        "fit", help="fit curves to a point file or G-code",
+        description="Read ordered points (CSV/TXT/NPY: one point per row, a blank line "
+                    "between curves) or G-code (every extruding or cutting run of G1 moves "
+                    "is one curve), fit each to the tolerance, and write the result in the "
+                    "format each output's extension names: .json (loads back), .svg, .dxf, "
+                    ".gcode (G2/G3 arcs; G-code input keeps its other lines, feeds and "
+                    "extrusion), .png (a plot).")
+    fit.add_argument("input", help="points (.csv .txt .xyz .dat .npy) or G-code (.gcode .nc ...)")
+    fit.add_argument("-o", "--output", action="append", default=[], metavar="FILE",
+                     help="where to write (repeat for several formats)")
+    fit.add_argument("--tol", type=float, default=None,
+                     help=f"largest distance from any point to the curve, in data units "
+                          f"(default: the library's, {GCODE_TOL} for G-code)")
+    fit.add_argument("--closed", action="store_true", help="the points form closed curves "
+                     "(G-code: decided per path, closed when it ends where it starts)")
+    fit.add_argument("--segments", type=int, default=None, metavar="N",
+                     help="start from N segments instead of the data's shape (the papers' start)")
+    fit.add_argument("--corners", action=argparse.BooleanOptionalAction, default=None,
+                     help="split at sharp corners (default) or force one G1 curve (--no-corners)")
+    fit.add_argument("--loss", choices=("l2", "huber", "tukey"), default="l2",
+                     help="robust losses discount outliers (reported, and not fitted)")
+    fit.add_argument("--feed", type=float, default=None,
+                     help="feed rate of written G-code when the input was not G-code")
+    fit.add_argument("--split-tol", type=float, default=None, metavar="T",
+                     help="G-code output: write arcs G-code cannot hold (not in the XY plane) "
+                          "as line moves within T")
+    fit.add_argument("--plot", metavar="PNG", default=None, help="draw data, curves and corners")
+    fit.add_argument("--workers", type=int, default=None,
+                     help="processes for many curves (default: all cores)")
+    fit.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    return parser
+
+
+def main(argv=None, *, name: str, fit: Callable, family_help: str,
+         segments: Callable[[int], dict], closable: bool = True) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``) for one family.
+
+    Args:
+        name: the program name (``arcsplines``).
+        fit: the family's ``fit``.
+        family_help: what the family fits, for ``--help``.
+        segments: the ``fit`` options that start from ``--segments N`` segments.
+        closable: the family fits closed curves (else ``--closed`` is refused, and
+            G-code loops are fitted as open curves that end where they start).
+
+    Returns:
+        The exit status (see the module's docstring).
+    """
+    args = _parser(name, family_help).parse_args(argv)
+    try:
+        return _fit_command(args, name, fit, segments, closable)
+    except (_Fail, ValueError, OSError) as error:
+        message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        print(f"{name}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _fit_command(args, name: str, fit: Callable, segments: Callable[[int], dict],
+                 closable: bool) -> int:
+    source = Path(args.input)
+    if not source.exists():
+        raise _Fail(f"{source}: no such file")
+    for out in args.output:
+        if Path(out).suffix.lower() not in _OUTPUTS:
+            raise _Fail(f"{out}: cannot tell the format from the extension (use one of "
+                        f"{' '.join(_OUTPUTS)})")
+    if args.closed and not closable:
+        raise _Fail(f"{name} fits open curves only (--closed)")
+    if args.tol is not None and not args.tol > 0:
+        raise _Fail(f"--tol must be positive, got {args.tol}")
+    gcode = source.suffix.lower() in GCODE_SUFFIXES
+    options = dict(loss=args.loss)
+    if args.corners is not None:
+        options["corners"] = args.corners
+    if args.segments is not None:
+        if args.segments < 1:
+            raise _Fail(f"--segments must be at least 1, got {args.segments}")
+        options.update(segments(args.segments))
+    tol = GCODE_TOL if gcode and args.tol is None else args.tol
+    if gcode:
+        from ._gcode import read_gcode
+
+        program = read_gcode(source)
+        point_sets = [path.points for path in program.paths]
+        if not point_sets:
+            raise _Fail(f"{source}: no runs of G1 moves to fit (travel only, or runs of fewer "
+                        f"than four points)")
+        closed = [closable and bool((p[0] - p[-1]).norm() <= 1e-9 * max(float((p - p[0]).norm(dim=1).max()), 1e-300))
+                  for p in point_sets]
+        # The moves are the path: a fit held to their vertices only may bow away from a
+        # long straight move's middle, so every move is sampled GCODE_SPACING tol apart.
+        point_sets = [densify(p[:-1] if shut else p, GCODE_SPACING * tol, shut)
+                      for p, shut in zip(point_sets, closed)]
+    else:
+        program = None
+        point_sets = read_points(source)
+        closed = [args.closed] * len(point_sets)
+    if point_sets[0].shape[1] == 3 and any(Path(o).suffix.lower() == ".svg" for o in args.output):
+        raise _Fail("SVG is planar and the points lie in space (write .dxf or .json)")
+    results = _fit_all(fit, point_sets, closed, tol, options, args, name)
+    good = [r for r in results if not isinstance(r, BaseException)]
+    met = [not isinstance(r, BaseException) and r.converged for r in results]
+    if not good:
+        raise _Fail(f"no curve could be fitted: {results[0]}")
+    for out in args.output:
+        _write(Path(out), results, met, point_sets, closed, program, args, tol)
+    if args.plot:
+        _plot(Path(args.plot), results, point_sets)
+    if not args.quiet:
+        _summary(results, tol, name)
+    return 0 if all(met) else 1
+
+
+def _fit_all(fit, point_sets, closed, tol, options, args, name):
+    """Every curve's :class:`FitResult` (or error), a progress bar on stderr; the fits'
+    warnings are printed after it, one line each."""
+    show = not args.quiet
+    with warnings.catch_warnings(record=True) as caught:
+        # Collected, to print after the progress bar as one line each.
+        warnings.simplefilter("always")
+        try:
+            return _fit_each(fit, point_sets, closed, tol, options, args, show)
+        finally:
+            for w in caught:
+                print(f"{name}: warning: {str(w.message).splitlines()[0]}", file=sys.stderr)
+
+
+def _fit_each(fit, point_sets, closed, tol, options, args, show):
+    if len(point_sets) > 1:
+        return fit_many(fit, point_sets, workers=args.workers, progress=show, tol=tol,
+                        each=[_closed(shut) for shut in closed], **options)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(disable=None if show else True, unit="step", file=sys.stderr, desc="fitting")
+
+    def observer(record, family, s):
+        bar.update(1)
+        bar.set_postfix(segments=record.segments, max_error=f"{record.max_error:.3g}", refresh=False)
+
+    try:
+        return [fit(point_sets[0], tol=tol, observer=observer, **_closed(closed[0]), **options)]
+    finally:
+        bar.close()
+
+
+def _closed(shut: bool) -> dict:
+    # Only closed curves say so: a family of open curves has no `closed` option.
+    return {"closed": True} if shut else {}
+
+
+def _pieces(result):
+    return result.curve.pieces()
+
+
+def _write(out: Path, results, met, point_sets, closed, program, args, tol) -> None:
+    suffix = out.suffix.lower()
+    usable = [i for i, r in enumerate(results) if not isinstance(r, BaseException)]
+    if suffix == ".json":
+        save_curves([results[i].curve for i in usable], out, tolerance=tol,
+                    max_errors=[results[i].max_error for i in usable],
+                    converged=[results[i].converged for i in usable], inputs=usable)
+    elif suffix == ".svg":
+        write_svg(out, [_pieces(results[i]) for i in usable], closed=[closed[i] for i in usable],
+                  data=[point_sets[i] for i in usable],
+                  corners=[_corner_points(results[i]) for i in usable])
+    elif suffix == ".dxf":
+        z = [program.paths[i].z for i in usable] if program is not None else None
+        write_dxf(out, [_pieces(results[i]) for i in usable], data=[point_sets[i] for i in usable], z=z)
+    elif suffix == ".png":
+        _plot(out, results, point_sets)
+    else:
+        from ._gcode import write_gcode
+
+        if program is not None:
+            # A path whose fit missed the tolerance keeps its original moves.
+            pieces = [_pieces(r) if ok else None for r, ok in zip(results, met)]
+            write_gcode(out, pieces, program, split_tol=args.split_tol)
+        else:
+            write_gcode(out, [_pieces(results[i]) for i in usable], feed=args.feed,
+                        split_tol=args.split_tol)
+
+
+def _corner_points(result) -> torch.Tensor:
+    corners = torch.tensor(result.corners, dtype=result.curve.s.dtype)
+    if corners.numel() == 0:
+        return corners.reshape(0, result.curve.dim)
+    with torch.no_grad():
+        return result.curve(corners)
+
+
+def _plot(out: Path, results, point_sets) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    space = point_sets[0].shape[1] == 3
+    stacked = torch.cat([p[:, :2] for p in point_sets])
+    span = (stacked.max(0).values - stacked.min(0).values).clamp(min=1e-300)
+    aspect = 1.0 if space else float(min(max(span[1] / span[0], 0.3), 2.0))
+    fig = plt.figure(figsize=(7, 1.2 + 6 * aspect) if not space else (7, 6))
+    ax = fig.add_subplot(projection="3d" if space else None)
+    for points, result in zip(point_sets, results):
+        ax.plot(*points.T.numpy(), ".", color="0.6", markersize=2, label=None)
+        if isinstance(result, BaseException):
+            continue
+        curve = result.curve
+        t0, t1 = curve.domain
+        t = torch.linspace(t0, t1, 40 * curve.num_segments + 1, dtype=curve.s.dtype)
+        with torch.no_grad():
+            ax.plot(*curve(t).T.numpy(), "-", color="#1f4e9c", linewidth=1.2)
+            joints = torch.stack([p["start"] for p in curve.pieces()])
+        ax.plot(*joints.T.numpy(), "o", color="#1f4e9c", markersize=3)
+        corners = _corner_points(result)
+        if corners.numel():
+            ax.plot(*corners.T.numpy(), "x", color="#c0392b", markersize=8, markeredgewidth=2)
+    if not space:
+        ax.set_aspect("equal")
+    pieces = sum(len(r.curve.pieces()) for r in results if not isinstance(r, BaseException))
+    ax.set_title(f"{len(point_sets)} curve(s), {pieces} pieces (dots: joints, x: corners)")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def _summary(results, tol, name) -> None:
+    for i, r in enumerate(results):
+        label = f"curve {i}" if len(results) > 1 else "curve"
+        if isinstance(r, BaseException):
+            print(f"{label}: error: {str(r).splitlines()[0] if str(r) else type(r).__name__}")
+            continue
+        pieces = r.curve.pieces()
+        kinds = {}
+        for p in pieces:
+            kinds[p["kind"]] = kinds.get(p["kind"], 0) + 1
+        detail = ", ".join(f"{n} {k}{'s' if n != 1 else ''}" for k, n in sorted(kinds.items()))
+        verdict = "within" if r.converged else "NOT within"
+        corners = f", {len(r.corners)} corners" if r.corners else ""
+        outliers = f", {len(r.outliers)} outliers" if len(r.outliers) else ""
+        print(f"{label}: {len(pieces)} pieces ({detail}){corners}{outliers}; max error "
+              f"{r.max_error:.4g} {verdict} tol {tol if tol is not None else 'default'}; "
+              f"{r.seconds:.2f} s")
+
+
+class FamilyTools:
+    """A family's front door: :meth:`load`, :meth:`fit_many` and :meth:`main` (its
+    console script), one implementation for every family.
+
+    Args:
+        fit: the family's ``fit``.
+        types: curve type names to ``(curve class, family class)`` (for loading).
+        name, family_help, segments, closable: as :func:`main` takes them.
+    """
+
+    def __init__(self, fit: Callable, types: dict, *, name: str, family_help: str,
+                 segments: Callable[[int], dict], closable: bool = True):
+        self.fit, self.types, self.name = fit, dict(types), name
+        self.family_help, self.segments, self.closable = family_help, segments, closable
+
+    def load(self, source):
+        """The curve (a :class:`CompositeCurve` of them with corners; a list for a file of
+        several curves) that :func:`evolution.save_curve` wrote: ``source`` a path, a text
+        stream or the JSON text.  The state is restored bit for bit."""
+        from ._files import load_curve
+
+        return load_curve(source, self.types)
+
+    def fit_many(self, point_sets, *, executor=None, workers=None, progress=True, **options) -> list:
+        """The family's ``fit`` on every point set ``[(M_i, d), ...]``, in parallel on the
+        local cores or on ``executor`` (any ``concurrent.futures.Executor``: a Dask
+        cluster's ``client.get_executor()``).  Returns one :class:`FitResult` per point set,
+        or in its slot the exception its fit raised (:func:`evolution.fit_many`)."""
+        return fit_many(self.fit, point_sets, executor=executor, workers=workers,
+                        progress=progress, **options)
+
+    def main(self, argv=None) -> int:
+        """``<name> fit INPUT -o OUTPUT --tol T ...``: the command line (``--help``)."""
+        return main(argv, name=self.name, fit=self.fit, family_help=self.family_help,
+                    segments=self.segments, closable=self.closable)

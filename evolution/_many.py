@@ -1,0 +1,107 @@
+"""Many curves at once: one fit per point set, on the local cores or on any
+``concurrent.futures.Executor`` (a Dask cluster's included)."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import pickle
+import sys
+import warnings
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from typing import Callable, Sequence
+
+import torch
+
+__all__ = ["fit_many"]
+
+
+def _one_thread() -> None:
+    # Each worker fits one curve at a time; one thread each uses the cores without
+    # oversubscribing them.
+    torch.set_num_threads(1)
+
+
+def _fit_one(fit: Callable, points, options: dict) -> bytes:
+    """One fit, its result (or the error it raised) and its warnings, pickled by the
+    standard pickler: tensors travel as bytes, not as shared-memory handles, whatever
+    the executor."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            outcome = fit(points, **options)
+        except Exception as error:          # noqa: BLE001 - the error is the slot's result
+            outcome = error
+    messages = [(str(w.message), w.category) for w in caught]
+    try:
+        return pickle.dumps((outcome, messages))
+    except Exception as error:              # noqa: BLE001
+        return pickle.dumps((RuntimeError(f"the result could not be sent back: {error}"), messages))
+
+
+def fit_many(fit: Callable, point_sets: Sequence, *, executor: Executor | None = None,
+             workers: int | None = None, progress: bool = True,
+             each: Sequence[dict] | None = None, **options) -> list:
+    """Fit every point set with ``fit(points, **options)``.
+
+    Args:
+        fit: a family's ``fit`` (``arcsplines.fit``, ``phsplines.fit``): a function that
+            the executor can send to its workers (importable by name).
+        point_sets: ``[(M_i, d), ...]`` ordered points, one curve each.
+        executor: where the fits run, e.g. ``distributed.Client(...).get_executor()``
+            for a Dask cluster; default: a process pool on the local cores (``workers``
+            processes, default all cores; one thread each).  With one point set or
+            ``workers=1`` and no executor, the fits run here.
+        progress: show a progress bar (tqdm, on stderr).
+        each: optional options per point set (e.g. ``closed``), added to ``options``.
+        options: passed to ``fit`` for every point set.
+
+    Returns:
+        One slot per point set, in order: its :class:`FitResult`, or the exception its
+        fit raised (a bad input never loses the other results).  Warnings a fit raised
+        in a worker are raised again here, naming the point set.
+    """
+    from tqdm.auto import tqdm
+
+    point_sets = list(point_sets)
+    each = [{}] * len(point_sets) if each is None else list(each)
+    if len(each) != len(point_sets):
+        raise ValueError(f"each has {len(each)} entries for {len(point_sets)} point sets")
+    slots: list = [None] * len(point_sets)
+    # disable=None: tqdm draws only on a terminal, so logs do not fill with bars.
+    bar = tqdm(total=len(point_sets), disable=None if progress else True, unit="curve", file=sys.stderr)
+    own = None
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if executor is None and len(point_sets) > 1 and workers > 1:
+        # Forked workers need no `if __name__ == "__main__"` guard in the user's script
+        # (and torch's CPU thread pools are fork-safe, as its DataLoader relies on).
+        method = "fork" if sys.platform.startswith("linux") else "spawn"
+        own = executor = ProcessPoolExecutor(min(workers, len(point_sets)), initializer=_one_thread,
+                                             mp_context=multiprocessing.get_context(method))
+    try:
+        if executor is None:
+            outcomes = ((i, _fit_one(fit, points, {**options, **each[i]}))
+                        for i, points in enumerate(point_sets))
+            for i, payload in outcomes:
+                slots[i] = _unpack(payload, i)
+                bar.update(1)
+        else:
+            futures = {executor.submit(_fit_one, fit, points, {**options, **each[i]}): i
+                       for i, points in enumerate(point_sets)}
+            for future in as_completed(futures):
+                i = futures[future]
+                error = future.exception()
+                slots[i] = error if error is not None else _unpack(future.result(), i)
+                bar.update(1)
+    finally:
+        bar.close()
+        if own is not None:
+            own.shutdown()
+    return slots
+
+
+def _unpack(payload: bytes, index: int):
+    outcome, messages = pickle.loads(payload)
+    for message, category in messages:
+        warnings.warn(f"point set {index}: {message}", category, stacklevel=3)
+    return outcome
