@@ -192,6 +192,16 @@ def _neighbours(i: int, j: int, count: int, closed: bool) -> bool:
     return gap <= 1 or (closed and gap == count - 1)
 
 
+def _lost(stopping: Stopping, before: EvolutionResult, trial: EvolutionResult) -> Tensor:
+    """``(M,)`` bool: the data points a coarsening trial moved beyond the outlier
+    distance that were within it.  A robust criterion discounts points that far, but a
+    removal that loses points which the curve held is no coarsening: on a clean helix
+    such trials passed, and 127 of 500 points ended as 'outliers' 3 tol off."""
+    if stopping.outlier_distance is None:
+        return torch.zeros_like(trial.distances, dtype=torch.bool)
+    return (trial.distances > stopping.outlier_distance) & (before.distances <= stopping.outlier_distance)
+
+
 def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stopping,
              minimax_rounds: int, trial_steps: int, history: list, options: dict,
              minimax_steps: int = 0):
@@ -254,7 +264,8 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
             trial, used = _evolve_reweighted(trial_field, new_s, budget, minimax_rounds,
                                              trial_history, options, minimax_steps)
             nfe += used
-        if _met(stopping, trial):
+        lost = _lost(stopping, result, trial)
+        if _met(stopping, trial) and not bool(lost.any()):
             history[:] = trial_history
             result = trial
             removed = set(chosen)
@@ -262,6 +273,7 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
             pending = None
             continue
         violating = stopping.violations(trial.family, trial.t, trial.distances)
+        violating[trial.family.segment_index(trial.t[lost])] = True
         bad = {u for u, segs in zip(chosen, replaced) if segs and bool(violating[segs].any())}
         if len(chosen) == 1:
             needed.add(chosen[0])

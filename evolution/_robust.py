@@ -59,6 +59,10 @@ def loss_values(distances: Tensor, loss: str, scale: float) -> Tensor:
     return scale ** 2 / 3 * (1 - (1 - u2) ** 3)
 
 
+#: Above this fraction of suspect points the neighbour test says nothing (sparse data).
+MOST_SUSPECT = 0.5
+
+
 def suspect_points(data: Tensor, reach: float, closed: bool = False, span: int = 3) -> Tensor:
     """Points that stand off the path of their neighbours, ``(M,)`` bool, from the data
     alone: for each point, its distances to the chords from its j-th neighbour before to
@@ -103,6 +107,11 @@ def fit_robust(data: Tensor, tol: float, closed: bool, fit_points, scale: float,
 
     started = time.perf_counter() if started is None else started
     suspects = suspect_points(data, scale, closed)
+    if float(suspects.float().mean()) > MOST_SUSPECT:
+        # Outliers are a minority: where most points stand off the chords across their
+        # neighbours, the data are sampled too sparsely for the test (a curved stretch
+        # bends away from every chord), and the loss alone must find the outliers.
+        suspects = torch.zeros_like(suspects)
     for _ in range(2):
         inner = fit_points(data[~suspects])
         with torch.no_grad():

@@ -15,6 +15,7 @@ import torch
 
 import arcsplines
 import phsplines
+from experiments import toolpath_shapes as shapes
 
 F64 = torch.float64
 
@@ -173,6 +174,28 @@ def test_a_robust_fit_names_the_outliers_and_meets_the_tolerance_on_the_rest(fam
     assert abs(result.curve.num_segments - clean.curve.num_segments) <= 3
     # ... and the curve keeps to the data, not to the outliers.
     assert result.stray <= 2 * shape.tol
+
+
+def test_a_robust_fit_of_clean_data_names_no_outliers():
+    """Coarsening trials judged with the outliers discounted accepted removals that left
+    clean points 3 tol off: on the bench's helix 127 (Huber) and 263 (Tukey) of 500
+    points came back as 'outliers' of a 'converged' fit."""
+    shape = shapes.TOOLPATH_SHAPES["helix"]
+    data = shape.points()
+    result = arcsplines.fit(data, tol=shape.tol, loss="tukey")
+    assert result.converged and len(result.outliers) == 0
+    assert float(result.distances.max()) <= shape.tol
+
+
+@pytest.mark.parametrize("fit", [arcsplines.fit, phsplines.fit], ids=["arcs", "ph"])
+def test_a_robust_fit_of_sparse_data_does_not_suspect_every_point(fit):
+    """Sampled sparsely, every point of a curve stands off the chords across its
+    neighbours; the neighbour test then says nothing (it left 2 points to fit, and the
+    fit failed with 'need at least 3 points')."""
+    th = torch.linspace(0, 1.5 * math.pi, 40, dtype=torch.float64)
+    arc = torch.stack([10 * torch.cos(th), 10 * torch.sin(th)], 1)
+    result = fit(arc, tol=0.01, loss="tukey")
+    assert result.converged and len(result.outliers) == 0
 
 
 def test_least_squares_reports_what_it_sees_and_names_no_outliers():
