@@ -57,11 +57,16 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
     biarc's start (end) with its tangent there then holds the biarc's first (second) arc.
 
     ``targets = (centre, radius, normal, line_point, line_dir, is_line)``, one target per
-    biarc (``(n_biarcs, d)`` and ``(n_biarcs,)`` tensors)."""
+    biarc (``(n_biarcs, d)`` and ``(n_biarcs,)`` tensors), or R sets of them one after
+    the other (``(R · n_biarcs, ...)``: one search for all, R · n_biarcs roots back;
+    the search's cost is mostly per call)."""
     m, h, k, w, ell = family.split(s)
     nb = family.num_biarcs
     a, c, b, _ = geo.primary_controls(m, h, k, w, family.frames)
     nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
+    rows = torch.arange(nb, device=s.device).repeat(targets[0].shape[0] // nb)
+    ell = ell[rows]
+    ends = (b[:nb][rows], c[:nb][rows], a[nxt][rows], c[nxt][rows])
     grid = ell[:, None] * _GRID.to(s)                                          # (B, G)
     circ = targets
 
@@ -70,7 +75,7 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
 
     def g(lengths):
         shape = lengths.shape
-        args = [expand(x, shape) for x in (b[:nb], c[:nb], a[nxt], c[nxt])]
+        args = [expand(x, shape) for x in ends]
         _, joint, _, lhat, w1, w2 = geo.biarc_controls(*args, lengths)
         ok = (lhat > 0) & (w1 > MIN_WEIGHT) & (w2 > MIN_WEIGHT) & torch.isfinite(lhat)
         return _signed_offset(joint, *(expand(x, shape) for x in circ)), ok
@@ -115,11 +120,10 @@ def continuing_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple
     centre = mid - ey * (radius * wt)[:, None]
     normal = geo._unit(geo.cross(ex, ey)) if family.dim == 3 else torch.zeros_like(ex)
     nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
-    out = []
-    for idx in (torch.arange(nb, device=s.device), nxt):
-        out.append(_biarc_roots(family, s, (centre[idx], radius[idx], normal[idx], a[idx],
-                                            ex[idx], is_line[idx]), size))
-    return out[0], out[1]
+    idx = torch.cat([torch.arange(nb, device=s.device), nxt])      # before, then after
+    roots = _biarc_roots(family, s, (centre[idx], radius[idx], normal[idx], a[idx], ex[idx],
+                                     is_line[idx]), size)
+    return roots[:nb], roots[nb:]
 
 
 def straight_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[Tensor, Tensor]:
@@ -134,14 +138,13 @@ def straight_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[T
     m, h, k, w, _ = family.split(s)
     a, c, b, _ = geo.primary_controls(m, h, k, w, family.frames)
     nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
-    unused = s.new_zeros(nb)
-    line = torch.ones(nb, dtype=torch.bool, device=s.device)
-    out = []
-    for point, direction in ((b[:nb], geo._unit(b[:nb] - c[:nb])),
-                             (a[nxt], geo._unit(c[nxt] - a[nxt]))):
-        out.append(_biarc_roots(family, s, (point, unused, torch.zeros_like(point), point,
-                                            direction, line), size))
-    return out[0], out[1]
+    # The lines along the tangent at the start, then at the end, searched at once.
+    point = torch.cat([b[:nb], a[nxt]])
+    direction = torch.cat([geo._unit(b[:nb] - c[:nb]), geo._unit(c[nxt] - a[nxt])])
+    line = torch.ones(2 * nb, dtype=torch.bool, device=s.device)
+    roots = _biarc_roots(family, s, (point, s.new_zeros(2 * nb), torch.zeros_like(point), point,
+                                     direction, line), size)
+    return roots[:nb], roots[nb:]
 
 
 def segment_sagittas(family: ArcSplineFamily, s: Tensor) -> Tensor:
