@@ -29,6 +29,25 @@ def _bezier_degree(piece: dict, allowed: Sequence[int], writer: str) -> int:
     return degree
 
 
+def _extremes(piece: dict) -> list[tuple[float, ...]]:
+    """Points whose bounding box is the piece's: its ends, an arc's axis-extreme points
+    within its sweep, a Bézier span's control points (their hull holds the span)."""
+    out = [_xy(piece["start"]), _xy(piece["end"])]
+    if piece["kind"] == "bezier":
+        out += [_xy(p) for p in piece["control_points"]]
+    elif piece["kind"] == "arc":
+        centre, radius, sweep = _xy(piece["centre"]), float(piece["radius"]), float(piece["sweep"])
+        sense = 1.0 if float(torch.as_tensor(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
+        start = _xy(piece["start"])
+        a0 = math.atan2(start[1] - centre[1], start[0] - centre[0])
+        for k in range(4):
+            turn = (sense * (k * math.pi / 2 - a0)) % (2 * math.pi)
+            if turn <= sweep:
+                out.append((centre[0] + radius * math.cos(k * math.pi / 2),
+                            centre[1] + radius * math.sin(k * math.pi / 2)))
+    return out
+
+
 def _number(x: float) -> str:
     return format(x, ".12g")
 
@@ -91,18 +110,17 @@ def write_svg(target, curves: Sequence[Sequence[dict]], *, closed: Sequence[bool
         The SVG text.
     """
     closed = [closed] * len(curves) if isinstance(closed, bool) else list(closed)
-    coords = [_xy(p) for pieces in curves for piece in pieces for p in (piece["start"], piece["end"])]
-    coords += [_xy(piece["centre"]) for pieces in curves for piece in pieces if piece["kind"] == "arc"
-               and float(piece["sweep"]) > math.pi / 2]
-    for points in data or ():
-        coords += [tuple(map(float, p)) for p in torch.as_tensor(points)[:, :2]]
-    if not coords:
+    coords = [p for pieces in curves for piece in pieces for p in _extremes(piece)]
+    boxes = [torch.tensor(coords, dtype=torch.float64).reshape(-1, 2)]
+    boxes += [torch.as_tensor(points, dtype=torch.float64)[:, :2] for points in data or ()]
+    stacked = torch.cat(boxes)
+    if stacked.shape[0] == 0:
         raise ValueError("nothing to draw: no pieces and no data")
-    xs, ys = [c[0] for c in coords], [c[1] for c in coords]
-    size = max(max(xs) - min(xs), max(ys) - min(ys), 1e-300)
+    low, high = stacked.min(0).values.tolist(), stacked.max(0).values.tolist()
+    size = max(high[0] - low[0], high[1] - low[1], 1e-300)
     margin = 0.03 * size
-    x0, y0 = min(xs) - margin, min(ys) - margin
-    width, height = max(xs) - min(xs) + 2 * margin, max(ys) - min(ys) + 2 * margin
+    x0, y0 = low[0] - margin, low[1] - margin
+    width, height = high[0] - low[0] + 2 * margin, high[1] - low[1] + 2 * margin
     line = 0.002 * size
     body = [f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="{_number(x0)} {_number(y0)} '
             f'{_number(width)} {_number(height)}" width="800" height="{_number(800 * height / width)}">',
