@@ -228,6 +228,14 @@ def arc_frame(a: Tensor, c: Tensor, b: Tensor, w: Tensor):
     return mid, ex, ey, half, sin_phi
 
 
+def arc_circles(mid: Tensor, ey: Tensor, half: Tensor, sin_phi: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+    """Centre ``(..., d)`` and radius ``(...)`` of each arc's circle from its
+    :func:`arc_frame` (``mid, ey, half, sin_phi``) and weight ``w``; a line (sin φ = 0)
+    gets a radius of about 1/0 and a centre as far."""
+    radius = half / sin_phi.clamp(min=_TINY)
+    return mid - ey * (radius * w)[..., None], radius
+
+
 def bounding_balls(a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
     """Balls ``(centre (..., d), radius (...))`` holding each arc.
 
@@ -237,8 +245,7 @@ def bounding_balls(a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> tuple[Tensor, 
     """
     mid, ex, ey, half, sin_phi = arc_frame(a, c, b, w)
     short_radius = torch.maximum(half, (c - mid).norm(dim=-1))
-    circle = half / sin_phi.clamp(min=_TINY)
-    long_centre = mid - ey * (circle * w)[..., None]
+    long_centre, circle = arc_circles(mid, ey, half, sin_phi, w)
     is_long = w <= 0
     centre = torch.where(is_long[..., None], long_centre, mid)
     radius = torch.where(is_long, circle, short_radius)

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from . import _geometry as geo
-from ._family import MIN_WEIGHT, ArcSplineFamily
+from ._family import MIN_CHORD, MIN_WEIGHT, ArcSplineFamily
 
 __all__ = ["STRAIGHT_SAGITTA", "continuing_lengths", "merge_biarcs", "segment_sagittas",
            "straight_lengths", "straighten_primaries", "tangent_lines"]
@@ -116,8 +116,7 @@ def continuing_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple
     a, c, b, wt = geo.primary_controls(m, h, k, w, family.frames)
     mid, ex, ey, half, sin_phi = geo.arc_frame(a, c, b, wt)
     is_line = sin_phi <= 1e-12
-    radius = half / sin_phi.clamp(min=1e-300)
-    centre = mid - ey * (radius * wt)[:, None]
+    centre, radius = geo.arc_circles(mid, ey, half, sin_phi, wt)
     normal = geo._unit(geo.cross(ex, ey)) if family.dim == 3 else torch.zeros_like(ex)
     nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
     idx = torch.cat([torch.arange(nb, device=s.device), nxt])      # before, then after
@@ -290,8 +289,7 @@ def tangent_lines(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
     m, h, k, w, ell = family.split(s)
     a, c, b, wt = geo.primary_controls(m, h, k, w, family.frames)
     mid, ex, ey, half, sin_phi = geo.arc_frame(a, c, b, wt)
-    radius = half / sin_phi.clamp(min=1e-300)
-    centre = mid - ey * (radius * wt)[:, None]
+    centre, radius = geo.arc_circles(mid, ey, half, sin_phi, wt)
     travel = geo._unit(c - a) * torch.sign(wt)[:, None]
     rel = a - centre
     sense = torch.sign(rel[:, 0] * travel[:, 1] - rel[:, 1] * travel[:, 0])      # +1: turns left
@@ -341,19 +339,22 @@ def tangent_lines(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
         out_ell[mask] = 0.25 * (touch_second[mask] - touch_first[mask]).norm(dim=1)
         return family.join(out_m, out_h, out_k, out_w, out_ell)
 
-    # Each candidate alone must give what it promises (its primaries still the arcs they
-    # were, on their circles, the biarc straight), else it is not one.
-    for i in torch.nonzero(candidates)[:, 0].tolist():
-        alone = torch.zeros_like(candidates)
-        alone[i] = True
-        trial = apply(s, alone)
-        bent = segment_sagittas(family, trial)
-        straight = bool(bent[3 * i + 1: 3 * i + 3].abs().max() <= 1e-9 * size)
-        ends = family.points(trial, torch.tensor([3.0 * i + 1, 3.0 * i + 3], dtype=s.dtype, device=s.device))
-        exact = bool((ends[0] - touch_first[i]).norm() <= 1e-9 * size
-                     and (ends[1] - touch_second[i]).norm() <= 1e-9 * size)
-        if not (straight and exact and family.is_valid(trial) and bool(torch.isfinite(trial).all())):
-            candidates[i] = False
+    # Each candidate must give what it promises: its biarc straight from one tangent
+    # point to the other, its primaries still valid arcs.  A biarc's ends and tangents
+    # depend on its own candidacy alone (a primary stays on its circle whichever of its
+    # ends moves), so one trial with all of them judges each, in time linear in segments.
+    trial = apply(s, candidates)
+    ctl = family.controls(trial)
+    sound = torch.isfinite(ctl.w) & (ctl.w > MIN_WEIGHT) & ((ctl.b - ctl.a).norm(dim=1) > MIN_CHORD * size)
+    count = family.num_segments
+    bent = segment_sagittas(family, trial)
+    ends = family.points(trial, torch.stack([3.0 * first + 1, 3.0 * first + 3], 1).reshape(-1).to(s.dtype))
+    ends = ends.reshape(nb, 2, 2)
+    exact = (((ends[:, 0] - touch_first).norm(dim=1) <= 1e-9 * size)
+             & ((ends[:, 1] - touch_second).norm(dim=1) <= 1e-9 * size))
+    straight = torch.maximum(bent[3 * first + 1], bent[3 * first + 2]).abs() <= 1e-9 * size
+    local = torch.stack([sound[(3 * first + o) % count] for o in range(4)], 1).all(1)
+    candidates &= straight & exact & local
     if not bool(candidates.any()):
         return s, none
 

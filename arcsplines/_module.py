@@ -113,6 +113,7 @@ class ArcSpline(Curve):
         ``start``, ``end``.  Both carry ``primary`` (a primary arc, or part of a biarc).
         """
         ctl, mid, ey, half, sin_phi, phi = self._circles()
+        centres, radii = geo.arc_circles(mid, ey, half, sin_phi, ctl.w)
         out = []
         for j in range(self.num_segments):
             primary = j % 3 == 0
@@ -120,8 +121,7 @@ class ArcSpline(Curve):
             if float(sin_phi[j]) <= 1e-12:
                 out.append(dict(kind="line", start=start, end=end, primary=primary))
                 continue
-            radius = half[j] / sin_phi[j]
-            centre = mid[j] - ey[j] * radius * ctl.w[j]
+            radius, centre = radii[j], centres[j]
             tangent = geo._unit(ctl.c[j] - start) * torch.sign(ctl.w[j])
             if self.dim == 3:
                 normal = geo._unit(geo.cross(start - centre, tangent))

@@ -198,10 +198,6 @@ def _closed(shut: bool) -> dict:
     return {"closed": True} if shut else {}
 
 
-def _pieces(result):
-    return result.curve.pieces()
-
-
 def _write(out: Path, results, met, point_sets, closed, program, args, tol) -> None:
     suffix = out.suffix.lower()
     usable = [i for i, r in enumerate(results) if not isinstance(r, BaseException)]
@@ -210,12 +206,12 @@ def _write(out: Path, results, met, point_sets, closed, program, args, tol) -> N
                     max_errors=[results[i].max_error for i in usable],
                     converged=[results[i].converged for i in usable], inputs=usable)
     elif suffix == ".svg":
-        write_svg(out, [_pieces(results[i]) for i in usable], closed=[closed[i] for i in usable],
+        write_svg(out, [results[i].pieces() for i in usable], closed=[closed[i] for i in usable],
                   data=[point_sets[i] for i in usable],
                   corners=[_corner_points(results[i]) for i in usable])
     elif suffix == ".dxf":
         z = [program.paths[i].z for i in usable] if program is not None else None
-        write_dxf(out, [_pieces(results[i]) for i in usable], data=[point_sets[i] for i in usable], z=z)
+        write_dxf(out, [results[i].pieces() for i in usable], data=[point_sets[i] for i in usable], z=z)
     elif suffix == ".png":
         _plot(out, results, point_sets)
     else:
@@ -223,10 +219,10 @@ def _write(out: Path, results, met, point_sets, closed, program, args, tol) -> N
 
         if program is not None:
             # A path whose fit missed the tolerance keeps its original moves.
-            pieces = [_pieces(r) if ok else None for r, ok in zip(results, met)]
+            pieces = [r.pieces() if ok else None for r, ok in zip(results, met)]
             write_gcode(out, pieces, program, split_tol=args.split_tol)
         else:
-            write_gcode(out, [_pieces(results[i]) for i in usable], feed=args.feed,
+            write_gcode(out, [results[i].pieces() for i in usable], feed=args.feed,
                         split_tol=args.split_tol)
 
 
