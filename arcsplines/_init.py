@@ -105,19 +105,6 @@ def initial_spline(data: Tensor, primaries: int, closed: bool = False):
 
 
 # ------------------------------------------------------------ from the data's shape
-def _on_run(runs, r: int, p: Tensor) -> Tensor:
-    """Projections of points ``p: (K, d)`` onto the fitted circle (or line) of run ``r``."""
-    centre = runs.centre[r]
-    if not bool(torch.isfinite(runs.radius[r])):
-        direction = runs.tangent_in[r]
-        return centre + ((p - centre) @ direction)[:, None] * direction
-    rel = p - centre
-    if p.shape[1] == 3:
-        normal = runs.normal[r]
-        rel = rel - (rel @ normal)[:, None] * normal
-    return centre + runs.radius[r] * geo._unit(rel)
-
-
 def _rotate(v: Tensor, normal: Tensor, angle: Tensor) -> Tensor:
     """``v: (K, d)`` turned by ``angle: (K,)`` about ``normal`` (d = 3: unit axis;
     d = 2: ``(1,)`` sense ±1)."""
@@ -136,9 +123,7 @@ def _target_points(runs, data_seq: Tensor, pieces: list[tuple[int, int]]):
         lo, hi = int(runs.start[r]), int(runs.stop[r])
         cuts = [lo + round(i * (hi - lo) / parts) for i in range(parts + 1)]
         ranges.extend(zip(cuts[:-1], cuts[1:]))
-        first = data_seq[runs.start[r]][None]
-        last = data_seq[runs.stop[r]][None]
-        p0, p1 = _on_run(runs, r, first), _on_run(runs, r, last)
+        p0, p1 = runs.point_in[r][None], runs.point_out[r][None]
         f = torch.arange(2 * parts + 1, dtype=data_seq.dtype, device=data_seq.device) / (2 * parts)
         if not bool(torch.isfinite(runs.radius[r])):
             pts = p0 + f[:, None] * (p1 - p0)

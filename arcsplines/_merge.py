@@ -21,7 +21,10 @@ from ._family import MIN_CHORD, MIN_WEIGHT, ArcSplineFamily
 __all__ = ["STRAIGHT_SAGITTA", "continuing_lengths", "merge_biarcs", "segment_sagittas",
            "straight_lengths", "straighten_primaries", "tangent_lines"]
 
-_GRID = 2.0 ** torch.linspace(-10, 10, 201)
+#: ℓ searched, as factors of the current one: a wide sweep, and a fine one near 1 (a
+#: root next to the current ℓ may have invalid biarcs a coarse step beyond it: ℓ̂ < 0).
+_GRID = torch.unique(torch.cat([2.0 ** torch.linspace(-10, 10, 201),
+                                2.0 ** torch.linspace(-0.1, 0.1, 41)]))
 _BISECTIONS = 60
 
 #: Arcs that lie within this fraction of the tolerance of their chords are made exact
@@ -82,8 +85,8 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
 
     values, ok = g(grid)
     change = (torch.sign(values[:, :-1]) * torch.sign(values[:, 1:]) <= 0) & ok[:, :-1] & ok[:, 1:]
-    # The root nearest the current ℓ (grid centre).
-    centre_index = grid.shape[1] // 2
+    # The root nearest the current ℓ (factor 1 of the grid).
+    centre_index = int((_GRID - 1).abs().argmin())
     distance = (torch.arange(grid.shape[1] - 1, device=s.device) - centre_index).abs()
     distance = torch.where(change, distance, torch.full_like(distance, 10 ** 6))
     best = distance.argmin(1)

@@ -58,6 +58,10 @@ class Runs:
         max_deviation: ``(R,)`` the largest distance of a run's points to its arc.
         noisy: most runs hold four points or fewer: the data scatter about as much as the
             tolerance or more (no corners are marked then).
+        point_in, point_out: ``(R, d)`` where the run's fitted arc (or line) begins and
+            ends: the projections of its first and last data point, except beside a
+            sparse fillet (:mod:`evolution._fillet`), whose ends are where it touches
+            its neighbours.
     """
 
     start: Tensor
@@ -74,6 +78,8 @@ class Runs:
     count: int
     max_deviation: Tensor
     noisy: bool = False
+    point_in: Tensor | None = None
+    point_out: Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.start.shape[0])
@@ -321,6 +327,13 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
     for a, b in spans:
         pieces.extend(_cut_long(seq, a, b, max_sweep, tol_run))
     described = [_describe(seq[a:b + 1], tol_run) for a, b in pieces]
+    ends = [(_project(seq[a], d), _project(seq[b], d)) for (a, b), d in zip(pieces, described)]
+    if data.shape[1] == 2 and len(pieces) > 2:
+        pieces, described, ends, shift = _sparse_fillets(seq, pieces, described, ends,
+                                                         tol_run, closed)
+        if shift:
+            offset = (offset + shift) % m
+            seq = torch.cat([torch.roll(data, -offset, 0), torch.roll(data, -offset, 0)[:1]])
     centre, radius, normal, t_in, t_out, sweep, dev = (list(x) for x in zip(*described))
     r_count = len(pieces)
     corner = torch.zeros(r_count + 1, dtype=torch.bool)
@@ -343,7 +356,8 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
     return Runs(torch.tensor([a for a, _ in pieces]), torch.tensor([b for _, b in pieces]),
                 torch.stack(centre), torch.stack(radius), torch.stack(normal),
                 torch.stack(t_in), torch.stack(t_out), torch.stack(sweep), corner,
-                bool(closed), int(offset), int(m), torch.stack(dev), bool(noisy))
+                bool(closed), int(offset), int(m), torch.stack(dev), bool(noisy),
+                torch.stack([p for p, _ in ends]), torch.stack([q for _, q in ends]))
 
 
 def _model_deviation(points: Tensor, model) -> Tensor:
@@ -396,6 +410,213 @@ def _describe(points: Tensor, tol: float):
     centre, radius, normal, dev, direction = circle_fit(points, line_tol=tol)
     t_in, t_out, sweep = _arc_frame(points, centre, radius, normal, direction)
     return centre, radius, normal, t_in, t_out, sweep, dev.max()
+
+
+def _project(point: Tensor, described) -> Tensor:
+    """``point (d,)`` projected onto a run's fitted circle or line (:func:`_describe`)."""
+    centre, radius, normal, t_in = described[:4]
+    rel = point - centre
+    if not bool(torch.isfinite(radius)):
+        return centre + (rel @ t_in) * t_in
+    if point.shape[0] == 3:
+        rel = rel - (rel @ normal) * normal
+    return centre + radius * rel / rel.norm().clamp(min=1e-300)
+
+
+#: Runs of this many points or fewer may be the pieces of a sparsely sampled fillet (or
+#: one run that bridges it with a circle through the sides' last points); the runs
+#: either side must hold more.
+_SHORT = 6
+
+
+def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bool):
+    """Replace each chain of short runs between two long ones by one fillet arc that
+    touches both (:func:`evolution._fillet.fillet_between`), where one keeps every point
+    within ``tol``.
+
+    Returns ``(pieces, described, ends, shift)``: for closed data the runs may start
+    ``shift`` points later (so that no chain wraps past the end of the list)."""
+    from ._fillet import fillet_between
+
+    count = len(pieces)
+    size = [b - a + 1 for a, b in pieces]
+    short = [s <= _SHORT for s in size]
+    # A run of up to twice as many points beside a short one is taken with it (the split
+    # may give a fillet's points partly to a run that also holds a few of a side's).
+    near_short = [short[(r - 1) % count] or short[(r + 1) % count] if closed or 0 < r < count - 1
+                  else short[min(max(r - 1, 0), count - 1)] or short[min(r + 1, count - 1)]
+                  for r in range(count)]
+    short = [short[r] or (size[r] <= 2 * _SHORT and near_short[r]) for r in range(count)]
+    long_ = [not x for x in short]
+    shift = 0
+    if closed and short[0] and short[-1] and not all(short):
+        # Start the list at the first short run of the chain that wraps.
+        first = count - 1
+        while short[first - 1]:
+            first -= 1
+        shift = pieces[first][0]
+        total = pieces[-1][1]
+        pieces = [(a - shift, b - shift) for a, b in pieces[first:]] + \
+                 [(a + total - shift, b + total - shift) for a, b in pieces[:first]]
+        reorder = list(range(first, count)) + list(range(first))
+        described = [described[i] for i in reorder]
+        ends = [ends[i] for i in reorder]
+        short = [short[i] for i in reorder]
+        long_ = [long_[i] for i in reorder]
+        seq = torch.cat([torch.roll(seq[:-1], -shift, 0), torch.roll(seq[:-1], -shift, 0)[:1]])
+    pts = seq.detach().cpu().numpy().astype(np.float64)
+
+    def model(desc):
+        centre, radius, normal, t_in = desc[:4]
+        return (centre.cpu().numpy(), float(radius), float(normal[0]), t_in.cpu().numpy())
+
+    tasks = []
+    chords = [float(np.linalg.norm(pts[b] - pts[a])) for a, b in pieces]
+    for first, last in _fillet_candidates(pieces, described, chords, short, tol, closed):
+        before, after = first - 1, last + 1
+        if before < 0 and closed:
+            before = count - 1
+        if after == count and closed:
+            after = 0
+        if 0 <= before < count and after < count and before != after and long_[before] \
+                and long_[after]:
+            tasks.append((first, last, before, after))
+    if not tasks:
+        return pieces, described, ends, shift
+    # A long run's joint point often lies on the fillet already (the shape changes between
+    # data points), and bends the run's fit to reach it: a side becomes a circle of
+    # radius 10^5 that no fillet touches within the tolerance.  So the fillet is first
+    # sought against the long runs fitted without the joint points they share with it.
+    full = {r: (described[r], *pieces[r]) for r in range(count)}
+    trimmed = {}
+    for r in {t[2] for t in tasks} | {t[3] for t in tasks}:
+        a, b = pieces[r]
+        a2 = a + int(any(t[3] == r for t in tasks))
+        b2 = b - int(any(t[2] == r for t in tasks))
+        if b2 - a2 + 1 > _SHORT:
+            trimmed[r] = (_describe(seq[a2:b2 + 1], tol), a2, b2)
+
+    total = pieces[-1][1]
+
+    def take(i, j):  # points i..j inclusive; for closed data the indices may wrap
+        if not closed:
+            return pts[i:j + 1]
+        return pts[np.arange(i, j + 1) % total]
+
+    def attempt(task, use):
+        first, _, before, after = task
+        desc_a, a0, a1 = use(before)
+        desc_b, b0, b1 = use(after)
+        if before > first:  # the run before wraps round from the end of the list
+            a0, a1 = a0 - total, a1 - total
+        if after < first:
+            b0, b1 = b0 + total, b1 + total
+        if b0 - a1 < 2:
+            return None
+        return fillet_between(take(a0, a1), take(a1 + 1, b0 - 1), take(b0, b1), model(desc_a),
+                              model(desc_b), tol, min_radius=tol)
+
+    fillet_after: dict[int, tuple] = {}
+    for task in tasks:
+        found = attempt(task, lambda r: trimmed.get(r, full[r]))
+        if found is not None:
+            fillet_after[task[0]] = (task[1], found, task[2], task[3])
+    refitted = {r for _, _, before, after in fillet_after.values() for r in (before, after)
+                if r in trimmed}
+    final = lambda r: trimmed[r] if r in refitted else full[r]
+    for task in tasks:
+        if task[0] not in fillet_after:
+            found = attempt(task, final)
+            if found is not None:
+                fillet_after[task[0]] = (task[1], found, task[2], task[3])
+    if not fillet_after:
+        return pieces, described, ends, shift
+    ends, described = list(ends), list(described)
+    for r in refitted:
+        described[r] = trimmed[r][0]
+        ends[r] = (_project(seq[pieces[r][0]], described[r]), _project(seq[pieces[r][1]], described[r]))
+    for r, (last, found, before, after) in fillet_after.items():
+        touch_a, touch_b = (torch.as_tensor(x).to(seq) for x in found[3:5])
+        described[before] = _moved_end(described[before], ends[before][1], touch_a, 1)
+        described[after] = _moved_end(described[after], ends[after][0], touch_b, 0)
+        ends[before] = (ends[before][0], touch_a)
+        ends[after] = (touch_b, ends[after][1])
+    out_pieces, out_described, out_ends = [], [], []
+    r = 0
+    while r < count:
+        if r not in fillet_after:
+            out_pieces.append(pieces[r])
+            out_described.append(described[r])
+            out_ends.append(ends[r])
+            r += 1
+            continue
+        last, found, before, after = fillet_after[r]
+        centre, radius, sense, touch_a, touch_b, sweep, deviation = found
+        like = seq
+        centre_t = torch.as_tensor(centre).to(like)
+        touch_a, touch_b = torch.as_tensor(touch_a).to(like), torch.as_tensor(touch_b).to(like)
+        normal = like.new_tensor([sense])
+        tangent = lambda p: sense * _perp2(p - centre_t) / (p - centre_t).norm()
+        out_pieces.append((pieces[r][0], pieces[last][1]))
+        out_described.append((centre_t, like.new_tensor(radius), normal, tangent(touch_a),
+                              tangent(touch_b), like.new_tensor(sweep), like.new_tensor(deviation)))
+        out_ends.append((touch_a, touch_b))
+        r = last + 1
+    return out_pieces, out_described, out_ends, shift
+
+
+def _fillet_candidates(pieces, described, chords, short, tol: float, closed: bool):
+    """``(first, last)`` run ranges that may be one fillet: each maximal chain of short
+    runs, and each single run no longer than its neighbours that meets them at tangent
+    jumps its fit cannot explain (a circle through a fillet and a few points of the
+    sides, which a G1 start cannot join to them)."""
+    count = len(pieces)
+    chains, r = [], 0
+    while r < count:
+        if short[r]:
+            last = r
+            while last + 1 < count and short[last + 1]:
+                last += 1
+            chains.append((r, last))
+            r = last + 1
+        else:
+            r += 1
+    in_chain = set()
+    for first, last in chains:
+        in_chain.update(range(first - 1, last + 2))
+    size = [b - a + 1 for a, b in pieces]
+    singles = []
+    for r in range(count):
+        prev, nxt = r - 1, r + 1
+        if not closed and (prev < 0 or nxt >= count):
+            continue
+        prev, nxt = prev % count, nxt % count
+        if r in in_chain or size[r] > min(size[prev], size[nxt]):
+            continue
+        doubt = math.atan2(2 * tol, max(chords[r], 1e-300))
+        jumps = (_angle(described[prev][4], described[r][3]),
+                 _angle(described[r][4], described[nxt][3]))
+        if max(jumps) > doubt:
+            singles.append((r, r))
+    return chains + singles
+
+
+def _moved_end(described, old: Tensor, new: Tensor, which: int):
+    """A planar run's description with its first (``which = 0``) or last end moved along
+    its circle from ``old`` to ``new``: the tangent there and the sweep follow."""
+    centre, radius, normal, t_in, t_out, sweep, dev = described
+    if not bool(torch.isfinite(radius)):
+        return described
+    a, b = old - centre, new - centre
+    turned = normal[0] * torch.atan2(a[0] * b[1] - a[1] * b[0], (a * b).sum())
+    tangent = normal[0] * _perp2(b) / b.norm()
+    if which == 0:
+        return centre, radius, normal, tangent, t_out, sweep - turned, dev
+    return centre, radius, normal, t_in, tangent, sweep + turned, dev
+
+
+def _perp2(v: Tensor) -> Tensor:
+    return torch.stack([-v[1], v[0]])
 
 
 def _cut_long(seq: Tensor, a: int, b: int, max_sweep: float, tol: float) -> list[tuple[int, int]]:

@@ -287,6 +287,24 @@ def rounded_rectangle_pieces(width: float = 60.0, height: float = 30.0,
     ]
 
 
+def rounded_polygon_pieces(sides: int, circumradius: float = 100.0,
+                           radius: float = 2.0) -> list[dict]:
+    """A closed regular polygon with rounded corners, counter-clockwise from the first
+    side's start: ``sides`` lines and as many fillets of ``radius`` (G1), mm.  Its
+    corners (the polygon's) lie ``circumradius`` from its centre."""
+    turn = 2 * math.pi / sides
+    side = 2 * (circumradius * math.sin(math.pi / sides) - radius * math.tan(turn / 2))
+    x, y, heading, pieces = 0.0, 0.0, 0.0, []
+    for _ in range(sides):
+        x2, y2 = x + side * math.cos(heading), y + side * math.sin(heading)
+        pieces.append(line((x, y), (x2, y2)))
+        cx, cy = x2 - radius * math.sin(heading), y2 + radius * math.cos(heading)
+        pieces.append(arc((x2, y2), (cx, cy), turn))
+        heading += turn
+        x, y = cx + radius * math.sin(heading), cy - radius * math.cos(heading)
+    return pieces
+
+
 def glyph_pieces() -> list[dict]:
     """A glyph-like closed outline, 28 mm wide and 36 mm tall: a pointed (equilateral)
     arch on two straight sides, and a flat base with a semicircular bite of radius 4

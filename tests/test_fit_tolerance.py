@@ -104,6 +104,46 @@ def test_runs_of_a_slicer_rounded_rectangle_are_its_arcs_and_lines():
     assert float(runs.max_deviation.max()) < 1e-9
 
 
+@pytest.mark.parametrize("sides", [4, 12])
+def test_runs_of_sparse_fillets_are_the_fillets_touching_the_sides(sides):
+    # Two to five points per fillet: the runs are the polygon's sides and fillets, and
+    # each fillet's arc touches the sides where the exact shape's does.
+    pieces = shapes.rounded_polygon_pieces(sides)
+    data = _evenly_along(pieces, {4: 400, 12: 1500}[sides])
+    runs = evolution.segment_runs(data, TOL, closed=True)
+    assert len(runs) == 2 * sides and not bool(runs.corner.any())
+    arcs = torch.isfinite(runs.radius)
+    assert int(arcs.sum()) == sides
+    torch.testing.assert_close(runs.radius[arcs], torch.full((sides,), 2.0, dtype=F64), rtol=0, atol=0.02)
+    starts = torch.tensor([p["start"] for p in pieces[1::2]], dtype=F64)   # the fillets' own
+    ends = torch.tensor([shapes.piece_end(p) for p in pieces[1::2]], dtype=F64)
+    assert float(torch.cdist(runs.point_in[arcs], starts).min(1).values.max()) < 0.01
+    assert float(torch.cdist(runs.point_out[arcs], ends).min(1).values.max()) < 0.01
+    # Each run ends where the next begins.
+    torch.testing.assert_close(runs.point_out, torch.roll(runs.point_in, -1, 0), rtol=0, atol=1e-9)
+
+
+def test_a_fillet_between_a_line_and_a_circle_is_found_exactly():
+    from evolution._fillet import fillet_between
+    import numpy as np
+    # The x axis, then a fillet of radius 3 about (0, 3) through 90 degrees, then the
+    # circle of radius 1 about (4, 3) that it touches (turning the same way) from (3, 3).
+    line = np.stack([np.linspace(-20, 0, 21), np.zeros(21)], 1)
+    angle = np.array([-0.5 * math.pi + 0.6, -0.5 * math.pi + 1.1])
+    between = np.stack([3 * np.cos(angle), 3 + 3 * np.sin(angle)], 1)
+    phi = np.linspace(math.pi, 0.2 * math.pi, 12)
+    circle = np.stack([4 + np.cos(phi), 3 + np.sin(phi)], 1)
+    found = fillet_between(line, between, circle, ((0.0, 0.0), math.inf, 0.0, (1.0, 0.0)),
+                           ((4.0, 3.0), 1.0, -1.0, (0.0, 1.0)), tol=1e-6, min_radius=1e-3)
+    assert found is not None
+    centre, radius, sense, touch_a, touch_b, sweep, deviation = found
+    assert radius == pytest.approx(3.0, abs=1e-6) and sense == 1.0
+    np.testing.assert_allclose(centre, [0.0, 3.0], atol=1e-5)
+    np.testing.assert_allclose(touch_a, [0.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(touch_b, [3.0, 3.0], atol=1e-5)
+    assert sweep == pytest.approx(0.5 * math.pi, abs=1e-5) and deviation < 1e-6
+
+
 def test_runs_find_the_corners_of_a_glyph_and_none_on_smooth_curves():
     glyph = shapes.TOOLPATH_SHAPES["glyph"]
     data = glyph.points()
@@ -201,6 +241,20 @@ def test_a_densely_sampled_rounded_rectangle_is_its_four_lines_and_four_arcs(siz
 
 
 # ------------------------------------------------------------ the count follows shape
+@pytest.mark.parametrize("sides, count", [(4, 400), (12, 1500), (12, 3000)])
+def test_sparsely_sampled_fillets_are_their_arcs(sides, count):
+    # Evenly sampled, a 2 mm fillet between 137 mm sides gets 2 points (square, 400
+    # points) and a 30-degree one 2 to 5 (12-gon): no run of one arc sees it, and a
+    # circle through it and a few points of the sides meets them at a tangent jump.
+    # Started so, the fits stalled at 93 tol (54 pieces) or ran to 1,691 pieces
+    # 'invalid'; the start now makes each such fillet the arc touching both sides.
+    data = _evenly_along(shapes.rounded_polygon_pieces(sides), count)
+    result = arcsplines.fit(data, tol=shapes.TOL, closed=True)
+    check_fit(result, data, shapes.TOL)
+    kinds = [p["kind"] for p in result.pieces()]
+    assert len(kinds) == 2 * sides and kinds.count("line") == sides
+
+
 def test_the_count_follows_the_shape_not_the_number_of_points():
     shape = shapes.TOOLPATH_SHAPES["ellipse"]
     counts = []
