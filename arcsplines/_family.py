@@ -257,11 +257,12 @@ class ArcSplineFamily(ShapeFamily):
             arcs = self._local_biarc(theta, frame, frame_next)
             return torch.cat([torch.cat([a, c, b, w[..., None]], -1) for a, c, b, w in arcs], -1)
 
-        gp = _batched_jacobian(flat_primary, prim, self.frames)                 # (n, 3d+1, q)
+        gp = _batched_jacobian(flat_primary, prim, self.frames, outputs=3 * d + 1)  # (n, 3d+1, q)
         gp = torch.cat([gp, gp.new_zeros(n, 3 * d + 1, width - q)], 2)
         nxt = torch.arange(1, nb + 1, device=s.device) % n
         if nb:
-            gb = _batched_jacobian(flat_biarc, bi, self.frames[:nb], self.frames[nxt])
+            gb = _batched_jacobian(flat_biarc, bi, self.frames[:nb], self.frames[nxt],
+                                    outputs=2 * (3 * d + 1))
             gb = gb.reshape(nb, 2, 3 * d + 1, width)
         else:  # a single primary arc
             gb = s.new_zeros(0, 2, 3 * d + 1, width)
@@ -458,22 +459,25 @@ class ArcSplineFamily(ShapeFamily):
         return arcs_to_spline(*arcs, closed=self.closed, like=self.frames)
 
 
-def _batched_jacobian(fn, theta: Tensor, *args: Tensor) -> Tensor:
-    """``∂fn/∂θ`` for a batch ``θ: (n, p)`` of independent rows -> ``(n, out, p)``.
+def _batched_jacobian(fn, theta: Tensor, *args: Tensor, outputs: int) -> Tensor:
+    """``∂fn/∂θ`` for a batch ``θ: (n, p)`` of independent rows, ``fn`` giving ``(n,
+    outputs)`` -> ``(n, outputs, p)``.
 
-    Row ``i`` of the output depends on row ``i`` of ``θ`` alone, so one batched backward
-    pass per output component gives every row's Jacobian at once.  (Forward-mode AD was
+    Row ``i`` of the output depends on row ``i`` of ``θ`` alone, so ``fn`` runs once on
+    ``out`` stacked copies of the batch, and one backward pass that seeds output
+    component ``j`` in copy ``j`` gives every row's Jacobian.  (Forward-mode AD was
     about 30 times slower here: in this torch, a dual tensor times a plain one takes a
-    slow decomposition path.)"""
+    slow decomposition path; batched gradients, ``is_grads_batched``, cost about 10 ms
+    per call in vmap's set-up, whatever the batch.)"""
     with torch.enable_grad():
-        leaf = theta.detach().requires_grad_(True)
-        out = fn(leaf, *args)
+        width, n = outputs, theta.shape[0]
+        leaf = theta.detach().repeat(width, 1).requires_grad_(True)           # (out · n, p)
+        out = fn(leaf, *(x.repeat(width, *([1] * (x.dim() - 1))) for x in args))
         if not out.requires_grad:  # the output does not depend on θ
-            return out.new_zeros(*out.shape, theta.shape[1])
-        basis = torch.eye(out.shape[1], dtype=out.dtype, device=out.device)
-        (grad,) = torch.autograd.grad(out, leaf, grad_outputs=basis[:, None, :].expand(-1, *out.shape),
-                                      is_grads_batched=True)
-    return grad.transpose(0, 1)
+            return out.new_zeros(n, width, theta.shape[1])
+        seed = torch.eye(width, dtype=out.dtype, device=out.device).repeat_interleave(n, 0)
+        (grad,) = torch.autograd.grad(out, leaf, grad_outputs=seed)
+    return grad.reshape(width, n, -1).transpose(0, 1)
 
 
 def _split_all(ctl: SegmentControls, counts: Tensor):

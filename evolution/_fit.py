@@ -9,7 +9,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from ._evolve import EvolutionResult, StepRecord, Stopping, _record, evolve
+from ._evolve import EvolutionResult, StepRecord, Stopping, _record, _stable, evolve
 from ._field import GaussNewtonField
 from ._minimax import minimax_polish
 from .family import SegmentStats
@@ -25,6 +25,14 @@ REFINEMENTS = ("bulk", "paper")
 #: within this factor of the tolerance: farther off, the curve needs more pieces, not
 #: another norm.
 MINIMAX_REACH = 2.0
+
+#: An evolution whose largest error has not fallen 1 % below its best for this many
+#: steps is polished (minimax) early, where it misses the tolerance narrowly: a
+#: least-squares evolution creeps on in the mean for dozens of steps while the largest
+#: error stays just above the tolerance (the 10,000-point helix: 45 of its 51 steps).
+#: Where the polish fails, the evolution goes on to a stable curve as before; refining
+#: early instead cost pieces that coarsening did not take back.
+POLISH_PATIENCE = 3
 
 #: Bulk refinement stops (reason ``"stalled"``) when this many rounds in a row have not
 #: lowered the largest error by 1 % while the segments grew by STALLED_GROWTH or more
@@ -72,38 +80,68 @@ def _minimax(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
     return result, nfe
 
 
+def _polish(field, result: EvolutionResult, stopping: Stopping, minimax_steps: int,
+            history: list):
+    """The minimax polish of a curve that misses the tolerance narrowly: the polished
+    result where it meets the tolerance, else ``None``; and the field evaluations spent.
+
+    A polished curve that still misses has its errors spread evenly, and refining it
+    would split every segment, where the least-squares curve shows which need more."""
+    family = result.family
+    if stopping.outlier_distance is None:
+        s_new, t, distances, accepted = minimax_polish(
+            family, result.s, field.data, minimax_steps, target=stopping.tol,
+            measure=lambda state: field.measure(state, family))
+    else:
+        inliers = field.data[result.distances <= stopping.outlier_distance]
+        s_new, _, _, accepted = minimax_polish(family, result.s, inliers, minimax_steps,
+                                               target=stopping.tol)
+        t, distances = field.measure(s_new, family)
+    if not (accepted and stopping.met(family, t, distances)):
+        return None, accepted
+    history.append(_record(history[-1].step + accepted, history[-1].tau, distances, family,
+                           event="minimax"))
+    return EvolutionResult(family, s_new, t, distances, history, True, "tolerance",
+                           result.nfe), accepted
+
+
+def _narrow(stopping: Stopping, result: EvolutionResult) -> bool:
+    return (stopping.tol is not None and stopping.criterion == "max" and result.reason != "invalid"
+            and float(stopping.judged(result.distances).max()) <= MINIMAX_REACH * stopping.tol)
+
+
 def _evolve_reweighted(field, s, stopping, minimax_rounds, history, options, minimax_steps=0):
     """Evolve to a stable curve; where it misses the tolerance narrowly, reweight
     (Lawson, ``minimax_rounds``) and polish towards the smallest largest error
-    (:func:`minimax_polish`, ``minimax_steps`` linear programs)."""
-    result = evolve(field, s, stopping=stopping, history=history, tau=history[-1].tau if history else 0.0,
-                    **options)
+    (:func:`minimax_polish`, ``minimax_steps`` linear programs).
+
+    With the polish on, an evolution whose largest error has not improved for
+    :data:`POLISH_PATIENCE` steps is polished then; where that meets the tolerance the
+    evolution stops there, else it goes on to a stable curve as before."""
+    early = bool(minimax_steps) and stopping.patience is None and stopping.criterion == "max" \
+        and stopping.tol is not None
+    first = dataclasses.replace(stopping, patience=POLISH_PATIENCE) if early else stopping
+    result = evolve(field, s, stopping=first, history=history,
+                    tau=history[-1].tau if history else 0.0, **options)
     nfe = result.nfe
+    if early and result.reason == "stable" and not _met(stopping, result) \
+            and not _stable(history, stopping):
+        if _narrow(stopping, result):
+            polished, used = _polish(field, result, stopping, minimax_steps, history)
+            nfe += used
+            if polished is not None:
+                return polished, nfe
+        result = evolve(field, result.s, stopping=stopping, history=history,
+                        tau=history[-1].tau, **options)
+        nfe += result.nfe
     if not _met(stopping, result) and minimax_rounds:
         result, used = _minimax(field, result, stopping, minimax_rounds, history, options)
         nfe += used
-    narrow = (stopping.tol is not None and stopping.criterion == "max"
-              and float(stopping.judged(result.distances).max()) <= MINIMAX_REACH * stopping.tol)
-    if minimax_steps and narrow and not _met(stopping, result) and result.reason != "invalid":
-        family = result.family
-        if stopping.outlier_distance is None:
-            s_new, t, distances, accepted = minimax_polish(
-                family, result.s, field.data, minimax_steps, target=stopping.tol,
-                measure=lambda state: field.measure(state, family))
-        else:
-            inliers = field.data[result.distances <= stopping.outlier_distance]
-            s_new, _, _, accepted = minimax_polish(family, result.s, inliers, minimax_steps,
-                                                   target=stopping.tol)
-            t, distances = field.measure(s_new, family)
-        nfe += accepted
-        # Kept only where it meets the tolerance: a polished curve that still misses it
-        # has its errors spread evenly, and refining it would split every segment, where
-        # the least-squares curve shows which segments need more.
-        if accepted and stopping.met(family, t, distances):
-            history.append(_record(history[-1].step + accepted, history[-1].tau, distances, family,
-                                   event="minimax"))
-            result = EvolutionResult(family, s_new, t, distances, history, True, "tolerance",
-                                     result.nfe)
+    if minimax_steps and _narrow(stopping, result) and not _met(stopping, result):
+        polished, used = _polish(field, result, stopping, minimax_steps, history)
+        nfe += used
+        if polished is not None:
+            result = polished
     return result, nfe
 
 
