@@ -176,7 +176,10 @@ def _best_biarc_lengths(data_seq: Tensor, spans, before, after, guess) -> Tensor
     from ._family import MIN_WEIGHT
 
     count = len(spans)
-    idx = torch.stack([torch.linspace(lo, hi, _SEARCH_POINTS, dtype=torch.float64).round().long()
+    # Every point of each span, or _SEARCH_POINTS of them where spans are longer (a span
+    # of a dozen points sampled 256 times only repeats them, at 20 times the cost).
+    width = min(_SEARCH_POINTS, max(hi - lo for lo, hi in spans) + 1)
+    idx = torch.stack([torch.linspace(lo, hi, width, dtype=torch.float64).round().long()
                        for lo, hi in spans])                                   # (B, L)
     pts = data_seq[idx.to(data_seq.device)]                                    # (B, L, d)
     factors = _ELL_FACTORS.to(guess)

@@ -118,12 +118,19 @@ def _row_norms(a: np.ndarray) -> np.ndarray:
 
 
 def _least_squares(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``argmin |a x − b|`` for a few well-scaled columns, by the normal equations
-    (a tenth of the cost of an SVD-based solve on runs of a few points)."""
-    try:
-        return np.linalg.solve(a.T @ a, a.T @ b)
-    except np.linalg.LinAlgError:
+    """``argmin |a x − b|`` for three well-scaled columns, by the normal equations
+    solved by Cramer's rule in Python floats (runs of a few points: numpy's solve costs
+    more in its checks than the arithmetic, and an SVD-based solve ten times more)."""
+    (m00, m01, m02), (_, m11, m12), (_, _, m22) = (a.T @ a).tolist()
+    r0, r1, r2 = (a.T @ b).tolist()
+    c00, c01, c02 = m11 * m22 - m12 * m12, m02 * m12 - m01 * m22, m01 * m12 - m02 * m11
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    scale = max(abs(m00), abs(m11), abs(m22))
+    if not abs(det) > 1e-12 * scale ** 3:
         return np.linalg.lstsq(a, b, rcond=None)[0]
+    c11, c12, c22 = m00 * m22 - m02 * m02, m01 * m02 - m00 * m12, m00 * m11 - m01 * m01
+    return np.array([c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
+                     c02 * r0 + c12 * r1 + c22 * r2]) / det
 
 
 def circle_fit(points: Tensor, iterations: int = 4, line_tol: float = 0.0):
@@ -206,31 +213,25 @@ def _circle_fit(points: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
     return centre_world, radius * scale, normal, circle_dev, world_dir
 
 
-def _arc_frame(points: Tensor, centre: Tensor, radius: Tensor, normal: Tensor,
-               direction: Tensor):
-    """Unit tangents at the first and last point and the swept angle of the fitted arc
-    (or line) of a run ``points: (L, d)``."""
+def _arc_frame(points: np.ndarray, centre, radius, normal, direction):
+    """Unit tangents ``(d,)`` at the first and last point and the swept angle of the
+    fitted arc (or line) of a run ``points: (L, d)`` (numpy, float64)."""
     d = points.shape[1]
-    if not bool(torch.isfinite(radius)):
-        return direction, direction, points.new_zeros(())
-    first, last = points[0] - centre, points[-1] - centre
+    if not np.isfinite(radius):
+        return direction, direction, 0.0
+    rel = points - centre
 
     def tangent(r):
-        if d == 2:
-            t = normal[0] * torch.stack([-r[1], r[0]])
-        else:
-            t = torch.linalg.cross(normal, r)
-        return t / t.norm().clamp(min=1e-300)
+        t = normal[0] * np.array([-r[1], r[0]]) if d == 2 else np.cross(normal, r)
+        return t / max(float(np.linalg.norm(t)), 1e-300)
 
     # The swept angle accumulates the turning between consecutive points (arcs up to 360°).
-    rel = points - centre
     if d == 2:
         cross = normal[0] * (rel[:-1, 0] * rel[1:, 1] - rel[:-1, 1] * rel[1:, 0])
     else:
-        cross = (torch.linalg.cross(rel[:-1], rel[1:]) * normal).sum(1)
+        cross = (np.cross(rel[:-1], rel[1:]) * normal).sum(1)
     dot = (rel[:-1] * rel[1:]).sum(1)
-    sweep = torch.atan2(cross, dot).sum().abs()
-    return tangent(first), tangent(last), sweep
+    return tangent(rel[0]), tangent(rel[-1]), float(abs(np.arctan2(cross, dot).sum()))
 
 
 # ------------------------------------------------------------------- the split
@@ -271,8 +272,7 @@ def _longest_run(seq: np.ndarray, start: int, tol: float) -> int:
     return good
 
 
-def _greedy(seq: Tensor, tol: float) -> list[tuple[int, int]]:
-    seq = seq.detach().cpu().numpy().astype(np.float64)
+def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
     runs, start = [], 0
     while start < seq.shape[0] - 1:
         stop = _longest_run(seq, start, tol)
@@ -312,21 +312,26 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
     m = data.shape[0]
     tol_run = fraction * float(tol)
     seq = torch.cat([data, data[:1]]) if closed else data
-    spans = _greedy(seq, tol_run)
+    # The search works on float64 numpy copies (thousands of fits of a few points each,
+    # where numpy's per-call cost is a tenth of torch's).
+    flat = seq.detach().cpu().numpy().astype(np.float64)
+    spans = _greedy(flat, tol_run)
     offset = 0
     if closed and len(spans) > 1:
         # Start again at the joint with the largest tangent jump, so that no run is cut
         # only because the data happen to start inside it.
-        fitted = [_describe(seq[a:b + 1], tol_run) for a, b in spans]
-        jumps = [_angle(fitted[r - 1][4], fitted[r][3]) for r in range(len(spans))]
+        fitted = [_frame(flat[a:b + 1], tol_run) for a, b in spans]
+        jumps = [_angle(torch.as_tensor(fitted[r - 1][4]), torch.as_tensor(fitted[r][3]))
+                 for r in range(len(spans))]
         offset = spans[max(range(len(spans)), key=lambda r: jumps[r])][0]
         seq = torch.cat([torch.roll(data, -offset, 0), torch.roll(data, -offset, 0)[:1]])
-        spans = _greedy(seq, tol_run)
-    spans = _settle_joints(seq, spans, tol_run)
+        flat = seq.detach().cpu().numpy().astype(np.float64)
+        spans = _greedy(flat, tol_run)
+    spans = _settle_joints(flat, spans, tol_run)
     pieces = []
     for a, b in spans:
-        pieces.extend(_cut_long(seq, a, b, max_sweep, tol_run))
-    described = [_describe(seq[a:b + 1], tol_run) for a, b in pieces]
+        pieces.extend(_cut_long(flat, a, b, max_sweep, tol_run))
+    described = [_describe(flat[a:b + 1], tol_run, like=seq) for a, b in pieces]
     ends = [(_project(seq[a], d), _project(seq[b], d)) for (a, b), d in zip(pieces, described)]
     if data.shape[1] == 2 and len(pieces) > 2:
         pieces, described, ends, shift = _sparse_fillets(seq, pieces, described, ends,
@@ -360,21 +365,21 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
                 torch.stack([p for p, _ in ends]), torch.stack([q for _, q in ends]))
 
 
-def _model_deviation(points: Tensor, model) -> Tensor:
+def _model_deviation(points: np.ndarray, model) -> np.ndarray:
     """Distances ``(L,)`` of ``points`` to a fitted circle or line ``model`` (the first,
-    second, third and fifth results of :func:`circle_fit`)."""
+    second, third and fifth results of :func:`_circle_fit`)."""
     centre, radius, normal, direction = model
     rel = points - centre
-    if not bool(torch.isfinite(radius)):
-        return (rel - (rel @ direction)[:, None] * direction).norm(dim=1)
+    if not np.isfinite(radius):
+        return _row_norms(rel - (rel @ direction)[:, None] * direction)
     if points.shape[1] == 3:
         off = rel @ normal
         rel = rel - off[:, None] * normal
-        return torch.sqrt((rel.norm(dim=1) - radius) ** 2 + off ** 2)
-    return (rel.norm(dim=1) - radius).abs()
+        return np.sqrt((_row_norms(rel) - radius) ** 2 + off ** 2)
+    return np.abs(_row_norms(rel) - radius)
 
 
-def _settle_joints(seq: Tensor, spans: list[tuple[int, int]], tol: float,
+def _settle_joints(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
                    rounds: int = 2) -> list[tuple[int, int]]:
     """Move each joint between two runs to the data point where the larger of the two
     runs' deviations (each to its own fitted arc) is smallest, and refit.
@@ -391,12 +396,12 @@ def _settle_joints(seq: Tensor, spans: list[tuple[int, int]], tol: float,
             if b - a < 4:
                 continue
             pts = seq[a:b + 1]
-            first = circle_fit(seq[a:j + 1], line_tol=tol)
-            second = circle_fit(seq[j:b + 1], line_tol=tol)
+            first = _circle_fit(seq[a:j + 1], line_tol=tol)
+            second = _circle_fit(seq[j:b + 1], line_tol=tol)
             dev1 = _model_deviation(pts, (first[0], first[1], first[2], first[4]))
             dev2 = _model_deviation(pts, (second[0], second[1], second[2], second[4]))
-            worst = torch.maximum(dev1.cummax(0).values, dev2.flip(0).cummax(0).values.flip(0))
-            worst[0], worst[-1] = torch.inf, torch.inf  # each run keeps two points
+            worst = np.maximum(np.maximum.accumulate(dev1), np.maximum.accumulate(dev2[::-1])[::-1])
+            worst[0], worst[-1] = np.inf, np.inf  # each run keeps two points
             k = a + int(worst.argmin())
             if k != j and float(worst[k - a]) < float(worst[j - a]):
                 spans[r], spans[r + 1] = (a, k), (k, b)
@@ -406,10 +411,21 @@ def _settle_joints(seq: Tensor, spans: list[tuple[int, int]], tol: float,
     return spans
 
 
-def _describe(points: Tensor, tol: float):
-    centre, radius, normal, dev, direction = circle_fit(points, line_tol=tol)
+def _frame(points: np.ndarray, tol: float):
+    """A run's fit (numpy): ``(centre, radius, normal, t_in, t_out, sweep, largest
+    deviation)``."""
+    centre, radius, normal, dev, direction = _circle_fit(points, line_tol=tol)
     t_in, t_out, sweep = _arc_frame(points, centre, radius, normal, direction)
-    return centre, radius, normal, t_in, t_out, sweep, dev.max()
+    return centre, radius, normal, t_in, t_out, sweep, float(dev.max())
+
+
+def _describe(points: Tensor | np.ndarray, tol: float, like: Tensor | None = None):
+    """:func:`_frame` as tensors of the dtype and device of ``like`` (or ``points``)."""
+    like = points if like is None else like
+    if isinstance(points, Tensor):
+        points = points.detach().cpu().numpy().astype(np.float64)
+    return tuple(torch.as_tensor(np.asarray(x, dtype=np.float64)).to(like)
+                 for x in _frame(points, tol))
 
 
 def _project(point: Tensor, described) -> Tensor:
@@ -619,23 +635,23 @@ def _perp2(v: Tensor) -> Tensor:
     return torch.stack([-v[1], v[0]])
 
 
-def _cut_long(seq: Tensor, a: int, b: int, max_sweep: float, tol: float) -> list[tuple[int, int]]:
+def _cut_long(seq: np.ndarray, a: int, b: int, max_sweep: float, tol: float) -> list[tuple[int, int]]:
     """Run ``a..b`` cut at data points into runs of equal sweep, at most ``max_sweep``."""
     points = seq[a:b + 1]
-    centre, radius, normal, _, _ = circle_fit(points, line_tol=tol)
-    if not bool(torch.isfinite(radius)):
+    centre, radius, normal, _, _ = _circle_fit(points, line_tol=tol)
+    if not np.isfinite(radius):
         return [(a, b)]
     rel = points - centre
     if points.shape[1] == 2:
         cross = normal[0] * (rel[:-1, 0] * rel[1:, 1] - rel[:-1, 1] * rel[1:, 0])
     else:
-        cross = (torch.linalg.cross(rel[:-1], rel[1:]) * normal).sum(1)
-    turned = torch.cat([cross.new_zeros(1), torch.atan2(cross, (rel[:-1] * rel[1:]).sum(1)).cumsum(0).abs()])
+        cross = (np.cross(rel[:-1], rel[1:]) * normal).sum(1)
+    turned = np.concatenate([[0.0], np.abs(np.cumsum(np.arctan2(cross, (rel[:-1] * rel[1:]).sum(1))))])
     sweep = float(turned[-1])
     parts = max(1, math.ceil(sweep / max_sweep - 1e-9))
     if parts == 1:
         return [(a, b)]
-    targets = torch.arange(1, parts, dtype=turned.dtype) * (sweep / parts)
-    inner = (turned[None, :] - targets[:, None]).abs().argmin(1).tolist()
+    targets = np.arange(1, parts) * (sweep / parts)
+    inner = np.abs(turned[None, :] - targets[:, None]).argmin(1).tolist()
     cuts = sorted(set([0, *inner, b - a]))
     return [(a + cuts[i], a + cuts[i + 1]) for i in range(len(cuts) - 1)]
