@@ -305,6 +305,19 @@ def rounded_polygon_pieces(sides: int, circumradius: float = 100.0,
     return pieces
 
 
+def evenly_along(pieces: list[dict], count: int) -> torch.Tensor:
+    """``count`` points ``(count, 2)`` at equal arc-length steps along a closed chain of
+    planar pieces, the first at its start; unlike :func:`sample_stretches`, piece ends
+    are not data points (a scan or a resampled path: a small fillet may get one or two
+    points, or none)."""
+    lengths = torch.tensor([piece_length(p) for p in pieces], dtype=DTYPE)
+    starts = torch.cat([lengths.new_zeros(1), lengths.cumsum(0)[:-1]])
+    s = torch.arange(count, dtype=DTYPE) * float(lengths.sum()) / count
+    which = torch.searchsorted(starts, s, right=True) - 1
+    return torch.cat([piece_points(pieces[j], ((s[which == j] - starts[j]) / lengths[j]))
+                      for j in range(len(pieces)) if bool((which == j).any())])
+
+
 def glyph_pieces() -> list[dict]:
     """A glyph-like closed outline, 28 mm wide and 36 mm tall: a pointed (equilateral)
     arch on two straight sides, and a flat base with a semicircular bite of radius 4
@@ -601,6 +614,10 @@ TOOLPATH_SHAPES: dict[str, Shape] = {
         _pieces_shape("glyph", glyph_pieces(), 400, True, 7,
                       "pointed arch with a bite, sharp corners, closed"),
         _traced_shape(),
+        Shape("sparse_fillets", TOL, True, 2, 8, 400,
+              tuple(_stretch_of_piece(p) for p in rounded_polygon_pieces(4)),
+              note="square 137 mm, corners r=2 mm, equal steps (2 points a corner), closed",
+              sampler=lambda count: evenly_along(rounded_polygon_pieces(4), count)),
         Shape("helix", TOL, False, 3, None, 500, (helix_curve,), note="helix r=10 mm, 4 turns, pitch 5 mm"),
         Shape("trefoil", TOL, True, 3, None, 600, (trefoil_curve,), note="trefoil knot, ~30 mm, closed"),
         Shape("tennis_seam", TOL, True, 3, None, 600, (tennis_seam_curve,),

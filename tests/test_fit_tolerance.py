@@ -109,7 +109,7 @@ def test_runs_of_sparse_fillets_are_the_fillets_touching_the_sides(sides):
     # Two to five points per fillet: the runs are the polygon's sides and fillets, and
     # each fillet's arc touches the sides where the exact shape's does.
     pieces = shapes.rounded_polygon_pieces(sides)
-    data = _evenly_along(pieces, {4: 400, 12: 1500}[sides])
+    data = shapes.evenly_along(pieces, {4: 400, 12: 1500}[sides])
     runs = evolution.segment_runs(data, TOL, closed=True)
     assert len(runs) == 2 * sides and not bool(runs.corner.any())
     arcs = torch.isfinite(runs.radius)
@@ -214,17 +214,6 @@ def test_a_rounded_rectangle_is_its_four_lines_and_four_arcs():
     assert result.stray < 2 * TOL
 
 
-def _evenly_along(pieces, count):
-    """``count`` points at equal arc-length steps along a closed chain of pieces, the
-    first at its start."""
-    lengths = torch.tensor([shapes.piece_length(p) for p in pieces], dtype=torch.float64)
-    starts = torch.cat([lengths.new_zeros(1), lengths.cumsum(0)[:-1]])
-    s = torch.arange(count, dtype=torch.float64) * float(lengths.sum()) / count
-    which = (torch.searchsorted(starts, s, right=True) - 1).tolist()
-    return torch.cat([shapes.piece_points(pieces[j], ((s[i] - starts[j]) / lengths[j]).reshape(1))
-                      for i, j in enumerate(which)])
-
-
 @pytest.mark.parametrize("size", [(60.0, 30.0, 5.0, 400), (60.0, 30.0, 5.0, 1000), (30.0, 16.0, 3.0, 320)])
 def test_a_densely_sampled_rounded_rectangle_is_its_four_lines_and_four_arcs(size):
     # CAM output at a fixed step: a least-squares fit leaves the sides slightly bent
@@ -233,7 +222,7 @@ def test_a_densely_sampled_rounded_rectangle_is_its_four_lines_and_four_arcs(siz
     # (tangent_lines) made it a line.  At 1,000 points the start had a biarc arc of
     # length 4e-4 whose sweep flipped with any step: the fit stalled at 9 tol.
     width, height, radius, count = size
-    data = _evenly_along(shapes.rounded_rectangle_pieces(width, height, radius), count)
+    data = shapes.evenly_along(shapes.rounded_rectangle_pieces(width, height, radius), count)
     result = arcsplines.fit(data, tol=shapes.TOL, closed=True)
     check_fit(result, data, shapes.TOL)
     kinds = [p["kind"] for p in result.pieces()]
@@ -248,7 +237,7 @@ def test_sparsely_sampled_fillets_are_their_arcs(sides, count):
     # circle through it and a few points of the sides meets them at a tangent jump.
     # Started so, the fits stalled at 93 tol (54 pieces) or ran to 1,691 pieces
     # 'invalid'; the start now makes each such fillet the arc touching both sides.
-    data = _evenly_along(shapes.rounded_polygon_pieces(sides), count)
+    data = shapes.evenly_along(shapes.rounded_polygon_pieces(sides), count)
     result = arcsplines.fit(data, tol=shapes.TOL, closed=True)
     check_fit(result, data, shapes.TOL)
     kinds = [p["kind"] for p in result.pieces()]
