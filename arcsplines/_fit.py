@@ -195,8 +195,9 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     if corner_points:
         def piece(points):
             return _fit_open_piece(points, tol, settings)
+        vertices = runs.corner_vertices if len(corner_points) == len(runs.corner_points) else None
         return moved(evolution.fit_with_corners(data, corner_points, closed, piece, tol,
-                                                "arcsplines.fit", warn, started))
+                                                "arcsplines.fit", warn, started, vertices))
     sub = data[index]
     family, s = spline_from_runs(_run_sequence(sub, runs), runs, closed)
     return moved(_evolve(sub, family, s, tol, started, warn, settings, full=data))

@@ -224,7 +224,8 @@ def _joined(parts: Sequence, closed: bool, data: Tensor, spans: Sequence[Tensor]
 
 def fit_with_corners(data: Tensor, corners: Sequence[int], closed: bool,
                      fit_piece: Callable[[Tensor], FitResult], tol: float, name: str,
-                     warn: bool = True, started: float | None = None) -> FitResult:
+                     warn: bool = True, started: float | None = None,
+                     vertices: Tensor | None = None) -> FitResult:
     """Fit G1 pieces between corners and join them G0 into one :class:`CompositeCurve`.
 
     Args:
@@ -236,6 +237,10 @@ def fit_with_corners(data: Tensor, corners: Sequence[int], closed: bool,
             are measured on the whole composite curve, each data point to its closest
             part).
         name: who is fitting, for warnings.
+        vertices: ``(C, d)``, per corner the point where it lies between data points
+            (where the sides meet; :attr:`Runs.corner_vertices`), NaN where the corner is
+            its data point.  The pieces are fitted with that corner point moved to the
+            vertex and judged, like the whole curve, on the data as they are.
 
     Returns:
         :class:`FitResult` whose ``curve`` is a :class:`CompositeCurve` and whose
@@ -244,26 +249,51 @@ def fit_with_corners(data: Tensor, corners: Sequence[int], closed: bool,
     """
     started = time.perf_counter() if started is None else started
     spans = corner_pieces(data.shape[0], corners, closed)
-    results = [fit_piece(data[idx]) for idx in spans]
-    curve = CompositeCurve(_joined([r.curve for r in results], closed, data, spans), closed)
-    with torch.no_grad():
-        t, _, distances = curve.closest(data)
-    history, step = [], 0
-    for r in results:
-        for rec in r.history:
-            history.append(StepRecord(step + rec.step, rec.tau, rec.mean_error, rec.max_error,
-                                      rec.segments, rec.dtau, rec.event))
-        step = history[-1].step if history else step
-    max_error = float(distances.max())
-    converged = all(r.converged for r in results) and max_error <= tol
-    reasons = [r.reason for r in results if r.reason != "tolerance"]
-    reason = "tolerance" if converged else (reasons[0] if reasons else "tolerance_lost")
-    out = FitResult(curve, max_error, float(distances.mean()), converged, history, reason,
-                    sum(r.nfe for r in results), time.perf_counter() - started, t, distances,
-                    stray_distance(curve, data, t=t), curve.corners)
+    fitted = data
+    if vertices is not None and bool(torch.isfinite(vertices).any()):
+        fitted = data.clone()
+        for index, vertex in zip(corners, vertices):
+            if bool(torch.isfinite(vertex).all()):
+                fitted[index] = vertex
+
+    def attempt(points: Tensor, previous=None, redo=()):
+        results = [fit_piece(points[idx]) if previous is None or i in redo else previous[i]
+                   for i, idx in enumerate(spans)]
+        curve = CompositeCurve(_joined([r.curve for r in results], closed, points, spans), closed)
+        with torch.no_grad():
+            t, _, distances = curve.closest(data)
+        history, step = [], 0
+        for r in results:
+            for rec in r.history:
+                history.append(StepRecord(step + rec.step, rec.tau, rec.mean_error, rec.max_error,
+                                          rec.segments, rec.dtau, rec.event))
+            step = history[-1].step if history else step
+        max_error = float(distances.max())
+        converged = all(r.converged for r in results) and max_error <= tol
+        reasons = [r.reason for r in results if r.reason != "tolerance"]
+        reason = "tolerance" if converged else (reasons[0] if reasons else "tolerance_lost")
+        return FitResult(curve, max_error, float(distances.mean()), converged, history, reason,
+                         sum(r.nfe for r in results), time.perf_counter() - started, t, distances,
+                         stray_distance(curve, data, t=t), curve.corners), results
+
+    out, results = attempt(fitted)
+    if fitted is not data and not out.converged:
+        # The pieces meet at the vertices, but a corner point the sides' fits held within
+        # tol may not be held by the fitted pieces (the traced outline: 1.08 tol): the
+        # pieces beside such corners are fitted again to the corner point as it is.
+        lost = [c for c in corners if float(out.distances[c]) > tol and not torch.equal(fitted[c], data[c])]
+        if lost:
+            fitted = fitted.clone()
+            fitted[lost] = data[lost]
+            redo = {i for i, idx in enumerate(spans) if int(idx[0]) in lost or int(idx[-1]) in lost}
+            retry, retry_results = attempt(fitted, results, redo)
+            if retry.converged or retry.max_error < out.max_error:
+                out, results = retry, retry_results
+    count = len(results)
+    converged, reason, max_error = out.converged, out.reason, out.max_error
     if warn and not converged:
         warnings.warn(f"{name}: tolerance {tol:.3g} not met ({reason}); max error "
-                      f"{max_error:.3g} over {len(results)} pieces between corners",
+                      f"{max_error:.3g} over {count} pieces between corners",
                       RuntimeWarning, stacklevel=3)
     limit = max(stray_limit(data, tol, closed), 2 * max_error)
     if warn and out.stray > limit:

@@ -11,6 +11,9 @@ of the points between is the fillet.  Its radius is the one unknown, found by a 
 
 Planar data only: in space two fitted circles need not touch any common sphere of
 tangent directions, and sparse fillets are a tool-path (planar) matter.
+
+:func:`corner_between` is the sharp counterpart: the vertex where two sides meet, for a
+corner whose vertex lies between data points.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import math
 
 import numpy as np
 
-__all__ = ["fillet_between"]
+__all__ = ["corner_between", "fillet_between"]
 
 #: Fillet radii searched, as factors of the span between the two long runs' ends.
 _COARSE = np.geomspace(1e-3, 1e3, 241)
@@ -211,3 +214,51 @@ def fillet_between(before_points: np.ndarray, between: np.ndarray, after_points:
     c, radius = centre[best], float(rho[best[1]])
     deviation = float(np.abs(np.linalg.norm(between - c, axis=-1) - radius).max())
     return c, radius, turn, t_a[best], t_b[best], float(sweep[best]), deviation
+
+
+def corner_between(before_points: np.ndarray, between: np.ndarray, after_points: np.ndarray,
+                   before: tuple, after: tuple, tol: float, min_turn: float):
+    """The sharp corner where two runs' fitted curves, extended, meet, if that keeps every
+    point within ``tol`` and turns by more than ``min_turn`` radians (arguments as for
+    :func:`fillet_between`; ``between`` holds the corner's data point, or is empty).
+
+    A corner of an outline sampled at equal steps lies between two data points; its
+    vertex is where the sides meet.
+
+    Returns:
+        ``None``, or ``(vertex (2,), nearest)``: ``nearest`` indexes the point of
+        ``[last of before_points, *between, first of after_points]`` nearest the vertex.
+    """
+    a, b = _Model(*before), _Model(*after)
+    joints = np.concatenate([before_points[-1:], between, after_points[:1]])
+    if a.line and b.line:
+        det = _cross(a.direction, b.direction)
+        if abs(det) < 1e-12:
+            return None
+        t = _cross(b.centre - a.centre, b.direction) / det
+        candidates = (a.centre + t * a.direction)[None]
+    else:
+        loc_a = ("line", a.centre[None], a.direction) if a.line else ("circle", a.centre, np.array([a.radius]))
+        loc_b = ("line", b.centre[None], b.direction) if b.line else ("circle", b.centre, np.array([b.radius]))
+        candidates = _intersections(loc_a, loc_b)[:, 0]
+    candidates = candidates[np.isfinite(candidates).all(1)]
+    if candidates.shape[0] == 0:
+        return None
+    vertex = candidates[np.argmin(np.linalg.norm(candidates - joints.mean(0), axis=1))]
+    points = np.concatenate([before_points[-_CHECKED:], between, after_points[:_CHECKED]])
+    dist = np.minimum(a.distance_before(points, vertex), b.distance_after(points, vertex))
+    keep = max(float(a.distance_before(before_points[:1], vertex).max()),
+               float(b.distance_after(after_points[-1:], vertex).max()))
+    if not max(float(dist.max()), keep) <= tol:
+        return None
+
+    def direction(model):
+        if model.line:
+            return model.direction
+        return model.sense * _perp(_unit(vertex - model.centre))
+
+    da, db = direction(a), direction(b)
+    turn = abs(math.atan2(_cross(da, db), float(da @ db)))
+    if turn <= min_turn:
+        return None
+    return vertex, int(np.argmin(np.linalg.norm(joints - vertex, axis=1)))

@@ -61,7 +61,10 @@ class Runs:
         point_in, point_out: ``(R, d)`` where the run's fitted arc (or line) begins and
             ends: the projections of its first and last data point, except beside a
             sparse fillet (:mod:`evolution._fillet`), whose ends are where it touches
-            its neighbours.
+            its neighbours, and at a corner between data points, its vertex.
+        vertex: ``(R + 1,)`` bool: corner ``r`` lies between data points, at
+            ``point_in[r]`` (where the two sides, extended, meet), not at its joint's
+            data point.
     """
 
     start: Tensor
@@ -80,6 +83,7 @@ class Runs:
     noisy: bool = False
     point_in: Tensor | None = None
     point_out: Tensor | None = None
+    vertex: Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.start.shape[0])
@@ -87,6 +91,18 @@ class Runs:
     def data_index(self, i: Tensor) -> Tensor:
         """Data indices of run indices ``i`` (any shape)."""
         return (i + self.offset) % self.count
+
+    @property
+    def corner_vertices(self) -> Tensor:
+        """``(C, d)`` for each corner of :attr:`corner_points` the vertex where it lies
+        between data points, NaN where the corner is its data point."""
+        mask = self.corner.clone()
+        if self.closed:
+            mask[-1] = False
+        at = torch.nonzero(mask).flatten()
+        vertex = self.point_in[at % len(self)]
+        off_data = self.vertex[at] if self.vertex is not None else torch.zeros_like(at, dtype=torch.bool)
+        return torch.where(off_data[:, None], vertex, torch.full_like(vertex, float("nan")))
 
     @property
     def corner_points(self) -> Tensor:
@@ -358,11 +374,29 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
                 corner[r] = True
         if closed:
             corner[0] = corner[r_count]
+    vertex = torch.zeros(r_count + 1, dtype=torch.bool)
+    if corner_angle is not None and not noisy and data.shape[1] == 2:
+        # A corner of an outline sampled at equal steps lies between two data points:
+        # placed at its data point, the piece on the other side must bend to reach it.
+        found, fits = _corner_vertices(seq, pieces, corner, tol_run, corner_angle, closed)
+        starts = {r % r_count: v for r, v in found.items()}
+        stops = {r - 1: v for r, v in found.items()}
+        for j, d in fits.items():
+            first, last = _project(seq[pieces[j][0]], d), _project(seq[pieces[j][1]], d)
+            if j in starts:
+                d, first = _moved_end(d, first, starts[j], 0), starts[j]
+            if j in stops:
+                d, last = _moved_end(d, last, stops[j], 1), stops[j]
+            centre[j], radius[j], normal[j], t_in[j], t_out[j], sweep[j], dev[j] = d
+            ends[j] = (first, last)
+        vertex[[r % r_count for r in found]] = True
+        if closed:
+            vertex[r_count] = vertex[0]
     return Runs(torch.tensor([a for a, _ in pieces]), torch.tensor([b for _, b in pieces]),
                 torch.stack(centre), torch.stack(radius), torch.stack(normal),
                 torch.stack(t_in), torch.stack(t_out), torch.stack(sweep), corner,
                 bool(closed), int(offset), int(m), torch.stack(dev), bool(noisy),
-                torch.stack([p for p, _ in ends]), torch.stack([q for _, q in ends]))
+                torch.stack([p for p, _ in ends]), torch.stack([q for _, q in ends]), vertex)
 
 
 def _model_deviation(points: np.ndarray, model) -> np.ndarray:
@@ -533,9 +567,23 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
                               model(desc_b), tol, min_radius=tol)
 
     fillet_after: dict[int, tuple] = {}
+    chain_runs: set[int] = set()
+    side_runs: set[int] = set()
+
+    def claim(task) -> bool:
+        """Whether ``task`` may be replaced: no run of its chain is a side of another
+        replaced chain, and neither of its sides is in one."""
+        first, last, before, after = task
+        chain = set(range(first, last + 1))
+        if chain & side_runs or {before, after} & chain_runs:
+            return False
+        chain_runs.update(chain)
+        side_runs.update((before, after))
+        return True
+
     for task in tasks:
         found = attempt(task, lambda r: trimmed.get(r, full[r]))
-        if found is not None:
+        if found is not None and claim(task):
             fillet_after[task[0]] = (task[1], found, task[2], task[3])
     refitted = {r for _, _, before, after in fillet_after.values() for r in (before, after)
                 if r in trimmed}
@@ -543,7 +591,7 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
     for task in tasks:
         if task[0] not in fillet_after:
             found = attempt(task, final)
-            if found is not None:
+            if found is not None and claim(task):
                 fillet_after[task[0]] = (task[1], found, task[2], task[3])
     if not fillet_after:
         return pieces, described, ends, shift
@@ -615,6 +663,51 @@ def _fillet_candidates(pieces, described, chords, short, tol: float, closed: boo
         if max(jumps) > doubt:
             singles.append((r, r))
     return chains + singles
+
+
+def _corner_vertices(seq: Tensor, pieces, corner: Tensor, tol: float, corner_angle: float,
+                     closed: bool):
+    """Corners at a data point that lie between data points: where the two runs, fitted
+    without the corner point (which lies on one side only, and bends the other's fit),
+    meet within ``tol`` of it (:func:`evolution._fillet.corner_between`).
+
+    Returns ``({joint: vertex (d,)}, {run: its refitted description})`` for the runs
+    beside those corners."""
+    from ._fillet import corner_between
+
+    count = len(pieces)
+    flat = seq.detach().cpu().numpy().astype(np.float64)
+    joints = [r for r in range(1, count + (1 if closed else 0)) if bool(corner[r])]
+    # The runs beside corners, fitted without their corner points at both ends.
+    beside = {r % count for r in joints} | {r - 1 for r in joints}
+    cornered = {r for r in range(count + (1 if closed else 0)) if bool(corner[r])}
+    trim_start = {j for j in beside if j in cornered}
+    trim_end = {j for j in beside if j + 1 in cornered}
+    fits = {}
+    for j in beside:
+        a, b = pieces[j]
+        a2, b2 = a + int(j in trim_start), b - int(j in trim_end)
+        if b2 - a2 >= 3:
+            fits[j] = (a2, b2, _describe(flat[a2:b2 + 1], tol, like=seq))
+    found, used = {}, {}
+    for r in joints:
+        before, after = r - 1, r % count
+        if before not in fits or after not in fits or before == after:
+            continue
+        a0, a1, desc_a = fits[before]
+        b0, b1, desc_b = fits[after]
+        joint = pieces[before][1]
+        model = lambda d: (d[0].cpu().numpy(), float(d[1]), float(d[2][0]), d[3].cpu().numpy())
+        hit = corner_between(flat[a0:a1 + 1], flat[joint:joint + 1], flat[b0:b1 + 1],
+                             model(desc_a), model(desc_b), tol, corner_angle)
+        if hit is None:
+            continue
+        found[r] = torch.as_tensor(hit[0]).to(seq)
+        used[before], used[after] = desc_a, desc_b
+    # A run refitted for one corner is refitted for its other end too.
+    for j in list(used):
+        used[j] = fits[j][2]
+    return found, used
 
 
 def _moved_end(described, old: Tensor, new: Tensor, which: int):

@@ -324,7 +324,8 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
                    criterion=criterion, max_steps=max_steps, stall=stall, schedule=schedule,
                    refine=refine, loss=loss, loss_scale=loss_scale, **evolve_options)
     if shaped and corners is not False and tol is not None:
-        corner_points = segment_runs(data, tol).corner_points.tolist()
+        runs = segment_runs(data, tol)
+        corner_points = runs.corner_points.tolist()
         if corner_points:
             if max_move == "auto":
                 options["max_move"] = 0.05 * extent(data)
@@ -335,7 +336,7 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
                 return _fit_piece(points, tol, warn=False, **options)
 
             return moved(fit_with_corners(data, corner_points, False, piece, tol, "phsplines.fit",
-                                          warn, started))
+                                          warn, started, runs.corner_vertices))
     return moved(_fit_piece(data, tol, segments=segments, order=order, knots=knots, initial=initial,
                       refinement=refinement, coarsen=coarsen, minimax_rounds=minimax_rounds,
                       coarsen_steps=coarsen_steps, search_points=search_points, length=length,

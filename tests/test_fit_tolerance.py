@@ -285,6 +285,25 @@ def test_a_glyph_splits_at_its_corners_into_g1_pieces():
     assert len(result.pieces()) <= shapes.TOOLPATH_SHAPES["glyph"].exact_pieces + 2
 
 
+def test_corners_between_samples_are_placed_at_their_vertices():
+    # Resampled at equal steps, the glyph's vertices fall between data points: the
+    # data point next to one lies on one side only, off the other by up to a step.
+    # Placed there, the corner bent the other side's piece (13 pieces at 1,000 points,
+    # corners up to 0.029 from the vertices); placed where the sides meet, 0.
+    pieces = shapes.glyph_pieces()
+    vertices = torch.tensor([p["start"] for p in pieces], dtype=F64)
+    data = shapes.evenly_along(pieces, 1000)
+    runs = evolution.segment_runs(data, TOL, closed=True)
+    placed = runs.corner_vertices[torch.isfinite(runs.corner_vertices).all(1)]
+    assert placed.shape[0] >= 3
+    assert float(torch.cdist(placed, vertices).min(1).values.max()) < 1e-3
+    result = arcsplines.fit(data, tol=TOL, closed=True)
+    check_fit(result, data, TOL)
+    joints = result.curve(torch.tensor(result.corners, dtype=F64))
+    assert float(torch.cdist(joints, vertices).min(1).values.max()) < 1e-3
+    assert len(result.pieces()) <= 10
+
+
 def test_corners_false_gives_one_g1_curve_and_an_honest_report():
     glyph = shapes.TOOLPATH_SHAPES["glyph"]
     data = glyph.points()
