@@ -544,7 +544,7 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
         a2 = a + int(any(t[3] == r for t in tasks))
         b2 = b - int(any(t[2] == r for t in tasks))
         if b2 - a2 + 1 > _SHORT:
-            trimmed[r] = (_describe(seq[a2:b2 + 1], tol), a2, b2)
+            trimmed[r] = (_describe(pts[a2:b2 + 1], tol, like=seq), a2, b2)
 
     total = pieces[-1][1]
 
@@ -704,9 +704,6 @@ def _corner_vertices(seq: Tensor, pieces, corner: Tensor, tol: float, corner_ang
             continue
         found[r] = torch.as_tensor(hit[0]).to(seq)
         used[before], used[after] = desc_a, desc_b
-    # A run refitted for one corner is refitted for its other end too.
-    for j in list(used):
-        used[j] = fits[j][2]
     return found, used
 
 
