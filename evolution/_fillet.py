@@ -231,16 +231,9 @@ def corner_between(before_points: np.ndarray, between: np.ndarray, after_points:
     """
     a, b = _Model(*before), _Model(*after)
     joints = np.concatenate([before_points[-1:], between, after_points[:1]])
-    if a.line and b.line:
-        det = _cross(a.direction, b.direction)
-        if abs(det) < 1e-12:
-            return None
-        t = _cross(b.centre - a.centre, b.direction) / det
-        candidates = (a.centre + t * a.direction)[None]
-    else:
-        loc_a = ("line", a.centre[None], a.direction) if a.line else ("circle", a.centre, np.array([a.radius]))
-        loc_b = ("line", b.centre[None], b.direction) if b.line else ("circle", b.centre, np.array([b.radius]))
-        candidates = _intersections(loc_a, loc_b)[:, 0]
+    # The curves themselves: the loci of radius-0 circles touching them.
+    zero = np.zeros(1)
+    candidates = _intersections(a.locus(zero, 1.0), b.locus(zero, 1.0))[:, 0]
     candidates = candidates[np.isfinite(candidates).all(1)]
     if candidates.shape[0] == 0:
         return None

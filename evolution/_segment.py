@@ -242,12 +242,17 @@ def _arc_frame(points: np.ndarray, centre, radius, normal, direction):
         return t / max(float(np.linalg.norm(t)), 1e-300)
 
     # The swept angle accumulates the turning between consecutive points (arcs up to 360°).
-    if d == 2:
+    return tangent(rel[0]), tangent(rel[-1]), float(abs(_turning(rel, normal).sum()))
+
+
+def _turning(rel: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Signed angles ``(L − 1,)`` turned about a circle's centre between consecutive
+    points ``rel (L, d)`` (relative to the centre), in the sense of ``normal``."""
+    if rel.shape[1] == 2:
         cross = normal[0] * (rel[:-1, 0] * rel[1:, 1] - rel[:-1, 1] * rel[1:, 0])
     else:
         cross = (np.cross(rel[:-1], rel[1:]) * normal).sum(1)
-    dot = (rel[:-1] * rel[1:]).sum(1)
-    return tangent(rel[0]), tangent(rel[-1]), float(abs(np.arctan2(cross, dot).sum()))
+    return np.arctan2(cross, (rel[:-1] * rel[1:]).sum(1))
 
 
 # ------------------------------------------------------------------- the split
@@ -516,10 +521,6 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
         seq = torch.cat([torch.roll(seq[:-1], -shift, 0), torch.roll(seq[:-1], -shift, 0)[:1]])
     pts = seq.detach().cpu().numpy().astype(np.float64)
 
-    def model(desc):
-        centre, radius, normal, t_in = desc[:4]
-        return (centre.cpu().numpy(), float(radius), float(normal[0]), t_in.cpu().numpy())
-
     tasks = []
     chords = [float(np.linalg.norm(pts[b] - pts[a])) for a, b in pieces]
     for first, last in _fillet_candidates(pieces, described, chords, short, tol, closed):
@@ -563,8 +564,8 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
             b0, b1 = b0 + total, b1 + total
         if b0 - a1 < 2:
             return None
-        return fillet_between(take(a0, a1), take(a1 + 1, b0 - 1), take(b0, b1), model(desc_a),
-                              model(desc_b), tol, min_radius=tol)
+        return fillet_between(take(a0, a1), take(a1 + 1, b0 - 1), take(b0, b1), _plain(desc_a),
+                              _plain(desc_b), tol, min_radius=tol)
 
     fillet_after: dict[int, tuple] = {}
     chain_runs: set[int] = set()
@@ -627,6 +628,13 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
         out_ends.append((touch_a, touch_b))
         r = last + 1
     return out_pieces, out_described, out_ends, shift
+
+
+def _plain(described):
+    """A planar run's fitted line or circle as :mod:`evolution._fillet` takes it:
+    ``(centre (2,), radius, sense, direction (2,))`` in numpy and floats."""
+    centre, radius, normal, t_in = described[:4]
+    return centre.cpu().numpy(), float(radius), float(normal[0]), t_in.cpu().numpy()
 
 
 def _fillet_candidates(pieces, described, chords, short, tol: float, closed: bool):
@@ -697,9 +705,8 @@ def _corner_vertices(seq: Tensor, pieces, corner: Tensor, tol: float, corner_ang
         a0, a1, desc_a = fits[before]
         b0, b1, desc_b = fits[after]
         joint = pieces[before][1]
-        model = lambda d: (d[0].cpu().numpy(), float(d[1]), float(d[2][0]), d[3].cpu().numpy())
         hit = corner_between(flat[a0:a1 + 1], flat[joint:joint + 1], flat[b0:b1 + 1],
-                             model(desc_a), model(desc_b), tol, corner_angle)
+                             _plain(desc_a), _plain(desc_b), tol, corner_angle)
         if hit is None:
             continue
         found[r] = torch.as_tensor(hit[0]).to(seq)
@@ -731,12 +738,7 @@ def _cut_long(seq: np.ndarray, a: int, b: int, max_sweep: float, tol: float) -> 
     centre, radius, normal, _, _ = _circle_fit(points, line_tol=tol)
     if not np.isfinite(radius):
         return [(a, b)]
-    rel = points - centre
-    if points.shape[1] == 2:
-        cross = normal[0] * (rel[:-1, 0] * rel[1:, 1] - rel[:-1, 1] * rel[1:, 0])
-    else:
-        cross = (np.cross(rel[:-1], rel[1:]) * normal).sum(1)
-    turned = np.concatenate([[0.0], np.abs(np.cumsum(np.arctan2(cross, (rel[:-1] * rel[1:]).sum(1))))])
+    turned = np.concatenate([[0.0], np.abs(np.cumsum(_turning(points - centre, normal)))])
     sweep = float(turned[-1])
     parts = max(1, math.ceil(sweep / max_sweep - 1e-9))
     if parts == 1:
