@@ -7,12 +7,22 @@ Where a least-squares curve misses the tolerance narrowly, a few steps of
 
 (e_i the orthogonal residual along a normal direction n_i, J_i the Jacobian of the foot
 point, σ the family's parameter scale, ρ a trust region) move it towards the Chebyshev
-fit of the same topology, which is what decides whether another piece is needed.  Each
-step is accepted only when the largest distance, measured again with fresh foot points,
-falls, and the curve strays no farther from the data polyline than before or than the
-target (:func:`~evolution.stray_distance`: the largest distance does not hold a segment
-between data points); otherwise ρ shrinks.  The constraint matrix has the Jacobian's locality (a few
-columns per row), so HiGHS solves it in about linear time.
+fit of the same topology, which is what decides whether another piece is needed.
+
+With a target (the tolerance) the step is local: only the parameters of the segments
+that hold points above the target, and of a couple of neighbours, move, and the regions
+they form, which share no data point, each get their own z in one program (the sum of
+the z's is minimised, which minimises each).  Every region's misses are worked on at
+once, and the programs grow with the misses, not with the curve: one global program of
+500 segments took HiGHS 1 s and lowered one region per step.  Without a target every
+point is a miss and the step is the global one above.
+
+A step is accepted when the largest distance, measured again with fresh foot points,
+falls (or, where only some regions' own largest fell, when the step of those regions
+leaves the largest no higher and lowers what is left above the target), and the curve
+strays no farther from the data polyline than before or than the target
+(:func:`~evolution.stray_distance`: the largest distance does not hold a segment
+between data points); otherwise ρ shrinks.
 """
 
 from __future__ import annotations
@@ -21,14 +31,15 @@ import numpy as np
 import scipy.sparse
 import torch
 from scipy.optimize import linprog
+from scipy.sparse.csgraph import connected_components
 from torch import Tensor
 
 from ._diagnostics import sampled_stray
 
 __all__ = ["MINIMAX_POINTS", "minimax_polish"]
 
-#: With more data rows than this the polish is skipped (its linear programs grow with the
-#: data; thinned fits polish their subsample instead).
+#: With more rows than this in one step's programs the polish stops (their cost grows
+#: faster than their size; thinned fits polish their subsample instead).
 MINIMAX_POINTS = 20000
 
 # Trust radii in units of the parameter scale (about the curve's size): a step moves
@@ -45,6 +56,8 @@ _CREEP_STEPS = 3
 # Rows whose residual is at least this fraction of the largest enter the program.
 _ACTIVE = 0.5
 _SMALLEST_RADIUS = 1e-9
+# Rounds by which the free columns grow from those of the rows over the target.
+_GROW = 2
 
 
 def _unit(v: Tensor) -> Tensor:
@@ -85,19 +98,21 @@ def _directions(tangent: Tensor, residual: Tensor, end: Tensor) -> list[Tensor]:
 
 def _rows(family, s: Tensor, t: Tensor, data: Tensor):
     """The linearised residuals: ``e (R,)`` and the sparse ``A (R, P)`` with ``e − A δ``
-    the residuals after a step δ (in units of the parameter scale)."""
+    the residuals after a step δ (in units of the parameter scale); ``point (R,)`` is the
+    data point of each row."""
     residual = data - family.points(s, t)
     jac = family.jacobian(s, t)
     end = family.end_mask(t)
     directions = _directions(family.tangents(s, t), residual, end)
     d = data.shape[1]
-    es, values, cols = [], [], []
+    es, values, cols, points = [], [], [], []
     for i, n in enumerate(directions):
         # The last direction is the tangent's part for end points only.
         rows = end if i == d - 1 else torch.ones_like(end)
         es.append((n * residual).sum(1)[rows])
         values.append(torch.einsum("md,mdb->mb", n, jac.values)[rows])
         cols.append(jac.index[rows])
+        points.append(torch.nonzero(rows).reshape(-1))
     e = torch.cat(es)
     vals = torch.cat(values)
     col = torch.cat(cols)
@@ -107,7 +122,71 @@ def _rows(family, s: Tensor, t: Tensor, data: Tensor):
     a = scipy.sparse.csr_matrix((vals.reshape(-1).double().cpu().numpy(),
                                  (row.reshape(-1).numpy(), col.reshape(-1).cpu().numpy())),
                                 shape=(e.shape[0], jac.num_params))
-    return e.double().cpu().numpy(), a, scale
+    return e.double().cpu().numpy(), a, scale, torch.cat(points).cpu().numpy()
+
+
+def _regions(a: scipy.sparse.csr_matrix, over: np.ndarray):
+    """The independent parts of a step that lowers the rows ``over (R,) bool``.
+
+    The free columns are those of the rows over, grown twice through the rows they
+    share (a couple of segments on either side); columns that rows join form one region.
+    Returns ``(columns (F,), column_region (F,), rows (T,), row_region (T,))``: the free
+    columns, the rows that touch them, and the region of each."""
+    pattern = a.copy()
+    pattern.data = np.ones_like(pattern.data)
+    free = np.zeros(a.shape[1], bool)
+    free[pattern[over].indices] = True
+    for _ in range(_GROW):
+        touching = (pattern @ free) > 0
+        free[pattern[touching].indices] = True
+    touching = np.flatnonzero((pattern @ free) > 0)
+    columns = np.flatnonzero(free)
+    sub = pattern[touching][:, columns]
+    count, column_region = connected_components(sub.T @ sub, directed=False)
+    # Every touching row meets a free column; any of them names its region.
+    sub.sort_indices()
+    row_region = column_region[sub.indices[sub.indptr[:-1]]]
+    return columns, column_region, touching, row_region, count
+
+
+def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float):
+    """One linear program for every region: minimise the sum of the regions' largest
+    linearised residuals (each region's own, so the regions stay independent), with a
+    small cost on the step.  Returns the step ``(P,)`` (zero outside the free columns)
+    or ``None`` where HiGHS fails."""
+    columns, column_region, touching, row_region, count = regions
+    ea, aa = e[touching], a[touching][:, columns]
+    # In units of each region's largest residual: HiGHS's tolerances are absolute, and
+    # the program is then the same at every scale of the data.
+    unit = np.zeros(count)
+    np.maximum.at(unit, row_region, np.abs(ea))
+    unit = np.maximum(unit, 1e-300)
+    ea = ea / unit[row_region]
+    aa = scipy.sparse.diags(1.0 / unit[row_region]) @ aa
+    # Only rows near a region's largest can bind within a trust region: the others stay
+    # out of the program (a fifth of the rows on a smooth fit), and the measurement after
+    # the step still sees every point.
+    active = np.abs(ea) >= _ACTIVE
+    ea, aa, region = ea[active], aa[active].tocsr(), row_region[active]
+    rows, params = aa.shape
+    # δ = δ⁺ − δ⁻ with a small cost on |δ|: of the steps that reach the smallest z the
+    # shortest, so that the step does not depend on which vertex of a degenerate
+    # optimum the solver meets (that choice followed rounding-level changes of the
+    # data, and with it the polished curve).
+    zs = scipy.sparse.csr_matrix((np.ones(rows), (np.arange(rows), region)), shape=(rows, count))
+    a_ub = scipy.sparse.vstack([scipy.sparse.hstack([-aa, aa, -zs]),
+                                scipy.sparse.hstack([aa, -aa, -zs])], format="csr")
+    b_ub = np.concatenate([-ea, ea])
+    sizes = np.bincount(column_region, minlength=count)
+    per_column = _STEP_COST / sizes[column_region]
+    cost = np.concatenate([per_column, per_column, np.ones(count)])
+    bounds = np.array([(0.0, radius)] * (2 * params) + [(0.0, np.inf)] * count)
+    lp = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    if lp.status != 0:
+        return None
+    step = np.zeros(a.shape[1])
+    step[columns] = lp.x[:params] - lp.x[params:2 * params]
+    return step
 
 
 def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float = 0.0,
@@ -131,7 +210,7 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
             return t, (family.points(state, t) - data).norm(dim=1)
     t, distances = measure(s)
     accepted = 0
-    if steps <= 0 or data.shape[0] * (data.shape[1] - 1) > MINIMAX_POINTS:
+    if steps <= 0:
         return s, t, distances, accepted
     # An open curve's ends are held to the first and last point like data points (the
     # field's pins): otherwise nothing keeps an end from running on past the data.
@@ -141,69 +220,74 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
         ends_t = torch.tensor(family.domain, dtype=t.dtype, device=t.device)
         ends_data = data[[0, -1]]
 
-    def worst(state, d_state):
+    def judged(state, d_state) -> np.ndarray:
         pins = (family.points(state, ends_t) - ends_data).norm(dim=1)
-        return float(torch.cat([d_state, pins]).max())
+        return torch.cat([d_state, pins]).double().cpu().numpy()
 
     def stray(state, t_state):
         return sampled_stray(lambda u: family.points(state, u), family.domain, family.num_segments,
                              family.closed, data, t_state, _STRAY_SAMPLES, s.dtype, s.device)
 
-    current = worst(s, distances)
+    def progress(all_d: np.ndarray) -> float:
+        # With a target, what is left above it everywhere (regions fixed one by one
+        # count while the largest waits for its own); without, the largest.
+        return float(np.maximum(all_d - target, 0.0).sum()) if target > 0 else float(all_d.max())
+
+    def trial_state(step: np.ndarray):
+        trial = s + torch.as_tensor(step, dtype=s.dtype, device=s.device) * scale
+        if not family.is_valid(trial):
+            return None
+        t_trial, d_trial = measure(trial)
+        return trial, t_trial, d_trial, judged(trial, d_trial)
+
+    now = judged(s, distances)
     # The curve may stray from the data polyline as far as it did, or as far as the
     # target allows, not more: the largest distance does not hold a segment between
     # data points, and a looser bound (a sound fit's stray_limit) let the sine of the
     # bench detour 3 tol from its data.
     allowed = max(target, stray(s, t))
     radius = _START_RADIUS
-    reached = [current]
+    reached = [progress(now)]
     for _ in range(steps):
-        if current <= target:
+        if now.max() <= target:
             break
-        if len(reached) > _CREEP_STEPS and reached[-1 - _CREEP_STEPS] - current < 0.01 * current:
+        if len(reached) > _CREEP_STEPS and reached[-1 - _CREEP_STEPS] - reached[-1] < 0.01 * reached[-1]:
             # Creeping (on the 10,000-point helix: 0.2 % a step at a trust radius of 1e-4,
             # 33 programs, 7 s, and the tolerance still missed): stop.
             break
-        e, a, scale = _rows(family, s, torch.cat([t, ends_t]), torch.cat([data, ends_data]))
-        # HiGHS's tolerances are absolute: in units of the largest residual the linear
-        # program is the same at every scale of the data.
-        unit = max(float(np.abs(e).max()), 1e-300)
-        e, a = e / unit, a / unit
-        # Only rows near the largest can bind within a trust region: the others stay out
-        # of the program (a fifth of the rows on a smooth fit), and the measurement after
-        # the step still sees every point.
-        active = np.abs(e) >= _ACTIVE
-        e, a = e[active], a[active]
-        rows, params = a.shape
-        # δ = δ⁺ − δ⁻ with a small cost on |δ|: of the steps that reach the smallest z the
-        # shortest, so that the step does not depend on which vertex of a degenerate
-        # optimum the solver meets (that choice followed rounding-level changes of the
-        # data, and with it the polished curve).
-        ones = scipy.sparse.csr_matrix(np.ones((rows, 1)))
-        a_ub = scipy.sparse.vstack([scipy.sparse.hstack([-a, a, -ones]),
-                                    scipy.sparse.hstack([a, -a, -ones])], format="csr")
-        b_ub = np.concatenate([-e, e])
-        cost = np.full(2 * params + 1, _STEP_COST / params)
-        cost[-1] = 1.0
-        while radius >= _SMALLEST_RADIUS:
-            bounds = np.array([(0.0, radius)] * (2 * params) + [(0.0, np.inf)])
-            lp = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
-            if lp.status != 0:
-                radius *= 0.25
-                continue
-            signed = lp.x[:params] - lp.x[params:2 * params]
-            step = torch.as_tensor(signed, dtype=s.dtype, device=s.device) * scale
-            trial = s + step
-            if family.is_valid(trial):
-                t_trial, d_trial = measure(trial)
-                if worst(trial, d_trial) < current and stray(trial, t_trial) <= allowed:
-                    s, t, distances = trial, t_trial, d_trial
-                    current = worst(s, distances)
-                    reached.append(current)
-                    accepted += 1
-                    radius = min(2 * radius, _LARGEST_RADIUS)
-                    break
-            radius *= 0.25
-        else:
+        e, a, scale, point = _rows(family, s, torch.cat([t, ends_t]), torch.cat([data, ends_data]))
+        regions = _regions(a, now[point] > target)
+        columns, column_region, touching, row_region, count = regions
+        if touching.shape[0] > MINIMAX_POINTS:
             break
+        before = np.zeros(count)
+        np.maximum.at(before, row_region, now[point[touching]])
+        taken = None
+        while radius >= _SMALLEST_RADIUS and taken is None:
+            step = _program(e, a, regions, radius)
+            full = None if step is None else trial_state(step)
+            if full is not None and full[3].max() < now.max() and stray(full[0], full[1]) <= allowed:
+                taken = full
+                radius = min(2 * radius, _LARGEST_RADIUS)
+                break
+            if full is not None and count > 1:
+                # Regions are independent to first order: keep those whose own largest
+                # distance fell, and try again without the others.
+                after = np.zeros(count)
+                np.maximum.at(after, row_region, full[3][point[touching]])
+                keep = after < before
+                if keep.any() and not keep.all():
+                    part = step.copy()
+                    part[columns[~keep[column_region]]] = 0.0
+                    partial = trial_state(part)
+                    if partial is not None and partial[3].max() <= now.max() \
+                            and progress(partial[3]) < progress(now) and stray(partial[0], partial[1]) <= allowed:
+                        taken = partial
+                        break
+            radius *= 0.25
+        if taken is None:
+            break
+        s, t, distances, now = taken
+        reached.append(progress(now))
+        accepted += 1
     return s, t, distances, accepted
