@@ -13,6 +13,7 @@ at the run joints, and a fit splits at the corners into G1 pieces joined G0.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -115,38 +116,45 @@ class Runs:
 
 
 # ----------------------------------------------------------------- circle fits
-def _plane(points: np.ndarray):
-    """Centroid ``(d,)`` and in-plane axes ``(d, 2)`` (and normal ``(d,)`` for d = 3) of
-    the best plane of ``points: (L, d)``."""
-    centroid = points.mean(0)
-    if points.shape[1] == 2:
-        return centroid, np.eye(2), None
-    _, _, vh = np.linalg.svd(points - centroid, full_matrices=False)
-    # A right-handed frame, so that turning about the normal has the sense seen in-plane.
-    e1, e2 = vh[0], vh[1]
-    normal = np.array([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
-                       e1[0] * e2[1] - e1[1] * e2[0]])
-    return centroid, vh[:2].T, normal
-
-
 def _row_norms(a: np.ndarray) -> np.ndarray:
-    return np.sqrt((a * a).sum(1))
+    return np.sqrt((a * a).sum(-1))
 
 
-def _least_squares(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``argmin |a x − b|`` for three well-scaled columns, by the normal equations
-    solved by Cramer's rule in Python floats (runs of a few points: numpy's solve costs
-    more in its checks than the arithmetic, and an SVD-based solve ten times more)."""
-    (m00, m01, m02), (_, m11, m12), (_, _, m22) = (a.T @ a).tolist()
-    r0, r1, r2 = (a.T @ b).tolist()
+def _windows(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray):
+    """The runs ``seq[start..stop]`` (inclusive) padded to one length: points
+    ``(B, L, d)`` (a run's last point repeated) and ``mask (B, L)``."""
+    count = stops - starts + 1
+    offsets = np.arange(int(count.max()))
+    index = np.minimum(starts[:, None] + offsets, stops[:, None])
+    return seq[index], offsets < count[:, None]
+
+
+def _solve3(m: np.ndarray, r: np.ndarray):
+    """``m x = r`` for symmetric ``m (B, 3, 3)``, by Cramer's rule (numpy's batched
+    solve checks more than it computes on 3 × 3); ``ok (B,)`` where well conditioned."""
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m11, m12, m22 = m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
     c00, c01, c02 = m11 * m22 - m12 * m12, m02 * m12 - m01 * m22, m01 * m12 - m02 * m11
-    det = m00 * c00 + m01 * c01 + m02 * c02
-    scale = max(abs(m00), abs(m11), abs(m22))
-    if not abs(det) > 1e-12 * scale ** 3:
-        return np.linalg.lstsq(a, b, rcond=None)[0]
     c11, c12, c22 = m00 * m22 - m02 * m02, m01 * m02 - m00 * m12, m00 * m11 - m01 * m01
-    return np.array([c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
-                     c02 * r0 + c12 * r1 + c22 * r2]) / det
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    scale = np.maximum(np.maximum(np.abs(m00), np.abs(m11)), np.abs(m22))
+    r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.stack([c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
+                      c02 * r0 + c12 * r1 + c22 * r2], 1) / det[:, None]
+    return x, np.abs(det) > 1e-12 * scale ** 3
+
+
+def _least_squares(a: np.ndarray, b: np.ndarray, mask: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """``argmin |a x − b|`` over the rows in ``mask`` for each of ``a (B, L, 3)``,
+    ``b (B, L)`` (rows outside the mask zero), by the normal equations; the
+    minimum-norm solution where they are ill conditioned and the solution is
+    ``wanted (B,)``."""
+    at = np.swapaxes(a, 1, 2)
+    x, ok = _solve3(at @ a, (at @ b[..., None])[..., 0])
+    for i in np.flatnonzero(~ok & wanted):
+        x[i] = np.linalg.lstsq(a[i][mask[i]], b[i][mask[i]], rcond=None)[0]
+    return x
 
 
 def circle_fit(points: Tensor, iterations: int = 4, line_tol: float = 0.0):
@@ -172,131 +180,273 @@ def circle_fit(points: Tensor, iterations: int = 4, line_tol: float = 0.0):
 
 
 def _circle_fit(points: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
-    """:func:`circle_fit` on a float64 array (the run search calls it thousands of times
-    on a few points each, where numpy's per-call cost is a tenth of torch's)."""
-    d = points.shape[1]
-    centroid, axes, plane_normal = _plane(points)
-    rel = points - centroid
-    uv = rel @ axes                                                  # (L, 2)
-    off_plane = _row_norms(rel - uv @ axes.T) if d == 3 else np.zeros(len(points))
-    # The line: principal axis of the in-plane coordinates.
-    direction = points[-1] - points[0]
-    if points.shape[0] > 2:
-        line_dir = np.linalg.svd(uv, full_matrices=False)[2][0]
+    """:func:`circle_fit` on a float64 array."""
+    mask = np.ones((1, points.shape[0]), dtype=bool)
+    centre, radius, normal, deviation, direction = _circle_fits(points[None], mask, iterations, line_tol)
+    return centre[0], radius[0], normal[0], deviation[0], direction[0]
+
+
+@np.errstate(all="ignore")  # degenerate runs (two points, collinear ones) give NaNs that are then lines
+def _circle_fits(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
+    """:func:`circle_fit` of many runs at once: ``points (B, L, d)`` float64, the points
+    of run b where ``mask[b]`` (the first ones, at least two).  The run search fits
+    thousands of runs of a few points each, where a call's cost is numpy's per-call
+    overhead, so they are fitted together.
+
+    Returns ``(centre (B, d), radius (B,), normal (B, d) or (B, 1), deviation (B, L),
+    direction (B, d))`` as numpy arrays, deviations zero outside the mask.
+    """
+    count_b, width, d = points.shape
+    w = mask.astype(np.float64)
+    count = w.sum(1)
+    centroid = (points * w[..., None]).sum(1) / count[:, None]
+    rel = (points - centroid[:, None]) * w[..., None]
+    if d == 3:
+        # The best plane: its axes are the principal directions (a right-handed frame, so
+        # that turning about the normal has the sense seen in-plane).
+        _, vectors = np.linalg.eigh(np.swapaxes(rel, 1, 2) @ rel)
+        e1, e2 = vectors[:, :, 2], vectors[:, :, 1]
+        plane_normal = np.cross(e1, e2)
+        axes = np.stack([e1, e2], 2)                                  # (B, 3, 2)
+        uv = rel @ axes
+        off_plane = _row_norms(rel - uv @ np.swapaxes(axes, 1, 2))
     else:
-        line_dir = direction @ axes
-    line_dir = line_dir / max(np.linalg.norm(line_dir), 1e-300)
-    if float(line_dir @ (direction @ axes)) < 0:
-        line_dir = -line_dir
-    world_dir = axes @ line_dir
-    line_dev = _row_norms(uv - (uv @ line_dir)[:, None] * line_dir)
-    line_dev = np.sqrt(line_dev ** 2 + off_plane ** 2)
-    best = (centroid, np.inf, np.zeros(d if d == 3 else 1), line_dev, world_dir)
-    scale = max(_row_norms(uv).max(), 1e-300)
+        axes = np.broadcast_to(np.eye(2), (count_b, 2, 2))
+        uv, off_plane, plane_normal = rel, np.zeros((count_b, width)), None
+    # The line: principal axis of the in-plane coordinates, from the first point to the last.
+    last = points[np.arange(count_b), count.astype(np.int64) - 1]
+    chord = ((last - points[:, 0])[:, None] @ axes)[:, 0]
+    _, vectors = np.linalg.eigh(np.swapaxes(uv, 1, 2) @ uv)
+    line_dir = np.where((count <= 2)[:, None], chord, vectors[:, :, 1])
+    line_dir = line_dir / np.maximum(_row_norms(line_dir), 1e-300)[:, None]
+    line_dir = np.where(((line_dir * chord).sum(1) < 0)[:, None], -line_dir, line_dir)
+    world_dir = (axes @ line_dir[..., None])[..., 0]
+    across = uv - (uv @ line_dir[..., None]) * line_dir[:, None]
+    line_dev = np.sqrt(_row_norms(across) ** 2 + off_plane ** 2) * w
+    line_max = line_dev.max(1)
+    scale = np.maximum(_row_norms(uv).max(1), 1e-300)
     # Collinear to rounding: a line (a circle through them would be one of huge radius).
-    if points.shape[0] < 3 or line_dev.max() <= max(line_tol, 1e-13 * scale):
-        return best
-    x = uv / scale
-    design = np.concatenate([x, np.ones_like(x[:, :1])], 1)
-    sol = _least_squares(design, -(x * x).sum(1))
-    centre = -0.5 * sol[:2]
-    radius2 = centre @ centre - sol[2]
-    if not np.isfinite(radius2) or radius2 <= 0:
-        return best
-    radius = np.sqrt(radius2)
+    line = (count < 3) | (line_max <= np.maximum(line_tol, 1e-13 * scale))
+    x = uv / scale[:, None, None]
+    design = np.concatenate([x, np.ones((count_b, width, 1))], 2) * w[..., None]
+    sol = _least_squares(design, -(x * x).sum(2) * w, mask, ~line)
+    centre = -0.5 * sol[:, :2]
+    radius2 = (centre * centre).sum(1) - sol[:, 2]
+    line |= ~(radius2 > 0) | ~np.isfinite(radius2)
+    radius = np.sqrt(np.where(line, 1.0, radius2))
+    moving = ~line
     for _ in range(iterations):  # geometric Gauss–Newton on (centre, radius)
-        diff = x - centre
+        if not moving.any():
+            break
+        diff = x - centre[:, None]
         dist = np.maximum(_row_norms(diff), 1e-300)
-        jac = np.concatenate([-diff / dist[:, None], -np.ones_like(dist)[:, None]], 1)
-        step = _least_squares(jac, radius - dist)
-        if not np.isfinite(step).all():
-            break
-        centre, radius = centre + step[:2], radius + step[2]
-        if abs(step).max() < 1e-13:
-            break
-    radius = abs(radius)
-    in_plane = np.abs(_row_norms(x - centre) - radius) * scale
-    circle_dev = np.sqrt(in_plane ** 2 + off_plane ** 2)
-    if not np.isfinite(circle_dev).all() or circle_dev.max() >= line_dev.max():
-        return best
-    centre_uv = centre * scale
-    centre_world = centroid + axes @ centre_uv
+        jac = np.concatenate([-diff / dist[..., None], -np.ones((count_b, width, 1))], 2) * w[..., None]
+        step = _least_squares(jac, (radius[:, None] - dist) * w, mask, moving)
+        moving &= np.isfinite(step).all(1)
+        step = np.where(moving[:, None], step, 0.0)
+        centre, radius = centre + step[:, :2], radius + step[:, 2]
+        moving &= np.abs(step).max(1) >= 1e-13
+    radius = np.abs(radius)
+    in_plane = np.abs(_row_norms(x - centre[:, None]) - radius[:, None]) * scale[:, None]
+    circle_dev = np.sqrt(in_plane ** 2 + off_plane ** 2) * w
+    line |= ~np.isfinite(circle_dev).all(1) | ~(circle_dev.max(1) < line_max)
+    centre_uv = centre * scale[:, None]
     # Sense of turning: the sign of the signed area swept about the centre.
-    rel_c = uv - centre_uv
-    turn = float((rel_c[:-1, 0] * rel_c[1:, 1] - rel_c[:-1, 1] * rel_c[1:, 0]).sum())
-    sense = 1.0 if turn >= 0 else -1.0
-    normal = (plane_normal * sense) if d == 3 else np.array([sense])
-    return centre_world, radius * scale, normal, circle_dev, world_dir
+    rel_c = uv - centre_uv[:, None]
+    pairs = w[:, :-1] * w[:, 1:]
+    turn = ((rel_c[:, :-1, 0] * rel_c[:, 1:, 1] - rel_c[:, :-1, 1] * rel_c[:, 1:, 0]) * pairs).sum(1)
+    sense = np.where(turn >= 0, 1.0, -1.0)
+    normal = plane_normal * sense[:, None] if d == 3 else sense[:, None]
+    centre_world = centroid + (axes @ centre_uv[..., None])[..., 0]
+    return (np.where(line[:, None], centroid, centre_world), np.where(line, np.inf, radius * scale),
+            np.where(line[:, None], 0.0, normal), np.where(line[:, None], line_dev, circle_dev),
+            world_dir)
 
 
-def _arc_frame(points: np.ndarray, centre, radius, normal, direction):
-    """Unit tangents ``(d,)`` at the first and last point and the swept angle of the
-    fitted arc (or line) of a run ``points: (L, d)`` (numpy, float64)."""
-    d = points.shape[1]
-    if not np.isfinite(radius):
-        return direction, direction, 0.0
-    rel = points - centre
+def _arc_frames(points: np.ndarray, mask: np.ndarray, centre, radius, normal, direction):
+    """Unit tangents ``(B, d)`` at the first and last point and the swept angles ``(B,)``
+    of the fitted arcs (or lines) of runs ``points (B, L, d)``, ``mask (B, L)``."""
+    count_b, _, d = points.shape
+    last = mask.sum(1) - 1
+    rel = points - centre[:, None]
 
     def tangent(r):
-        t = normal[0] * np.array([-r[1], r[0]]) if d == 2 else np.cross(normal, r)
-        return t / max(float(np.linalg.norm(t)), 1e-300)
+        t = normal[:, :1] * np.stack([-r[:, 1], r[:, 0]], 1) if d == 2 else np.cross(normal, r)
+        return t / np.maximum(_row_norms(t), 1e-300)[:, None]
 
-    # The swept angle accumulates the turning between consecutive points (arcs up to 360°).
-    return tangent(rel[0]), tangent(rel[-1]), float(abs(_turning(rel, normal).sum()))
+    line = ~np.isfinite(radius)
+    with np.errstate(invalid="ignore"):
+        t_in = np.where(line[:, None], direction, tangent(rel[:, 0]))
+        t_out = np.where(line[:, None], direction, tangent(rel[np.arange(count_b), last]))
+        # The swept angle accumulates the turning between consecutive points (arcs up to 360°).
+        sweep = np.where(line, 0.0, np.abs((_turning(rel, normal) * mask[:, 1:]).sum(1)))
+    return t_in, t_out, sweep
 
 
 def _turning(rel: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Signed angles ``(L − 1,)`` turned about a circle's centre between consecutive
-    points ``rel (L, d)`` (relative to the centre), in the sense of ``normal``."""
-    if rel.shape[1] == 2:
-        cross = normal[0] * (rel[:-1, 0] * rel[1:, 1] - rel[:-1, 1] * rel[1:, 0])
+    """Signed angles ``(B, L − 1)`` turned about a circle's centre between consecutive
+    points ``rel (B, L, d)`` (relative to the centre), in the sense of ``normal (B, ·)``."""
+    if rel.shape[2] == 2:
+        cross = normal[:, :1] * (rel[:, :-1, 0] * rel[:, 1:, 1] - rel[:, :-1, 1] * rel[:, 1:, 0])
     else:
-        cross = (np.cross(rel[:-1], rel[1:]) * normal).sum(1)
-    return np.arctan2(cross, (rel[:-1] * rel[1:]).sum(1))
+        cross = (np.cross(rel[:, :-1], rel[:, 1:]) * normal[:, None]).sum(2)
+    return np.arctan2(cross, (rel[:, :-1] * rel[:, 1:]).sum(2))
 
 
 # ------------------------------------------------------------------- the split
-def _fits(points: np.ndarray, tol: float) -> bool:
-    """Whether one arc or line holds ``points: (L, d)`` within ``tol``.  Three points
-    always lie on a circle, which proves nothing: they must lie on a line (a slicer's
-    straight side, given by its two end points, must not bend into a circle through the
-    next arc's first point)."""
-    _, radius, _, deviation, _ = _circle_fit(points, line_tol=tol)
-    if deviation.max() > tol:
-        return False
-    return points.shape[0] > 3 or not np.isfinite(radius)
+# A run's end is sought as a galloping search would (stops 3, 6, 12, ... points on, then
+# bisection), with the stops of several steps fitted at once: the same runs, in a few
+# calls.  Gallop stops per call:
+_GALLOP = 6
+# ... and levels of the bisection per call (2^levels − 1 stops).
+_LEVELS = 3
+# Runs are fitted in one group while the padded points are at most this many times the
+# points, or this many in all (a group's call costs about as much as a thousand padded
+# points), else in groups of like length.
+_PADDING = 4
+_ONE_GROUP = 2000
+# Blocks of data whose runs are searched in step hold about this many runs.
+_BLOCK_RUNS = 256
+# Runs followed one at a time where a block's runs do not meet the previous block's,
+# before a joint is set at one of its points.
+_REPAIRS = 2
 
 
-def _longest_run(seq: np.ndarray, start: int, tol: float) -> int:
-    """The last index ``j`` such that ``seq[start..j]`` fits one arc within ``tol``
-    (galloping search, then bisection)."""
+def _by_length(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray):
+    """The runs ``seq[start..stop]`` in groups of like length (padding to the longest
+    costs the others): ``(selection, points (B, L, d), mask (B, L))`` for each group."""
+    count = stops - starts + 1
+    if not count.size:
+        return
+    size = np.ceil(np.log2(np.maximum(count, 2))).astype(np.int64)
+    if count.shape[0] * int(count.max()) <= _PADDING * int(count.sum()) + _ONE_GROUP:
+        size = np.zeros_like(size)
+    for value in np.unique(size):
+        sel = np.flatnonzero(size == value)
+        yield (sel, *_windows(seq, starts[sel], stops[sel]))
+
+
+def _window_fits(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray, tol: float) -> np.ndarray:
+    """Whether one arc or line holds each run ``seq[start..stop]`` within ``tol``
+    (``(B,)`` bool).  Three points always lie on a circle, which proves nothing: they
+    must lie on a line (a slicer's straight side, given by its two end points, must not
+    bend into a circle through the next arc's first point)."""
+    count = stops - starts + 1
+    out = np.zeros(count.shape, dtype=bool)
+    for sel, points, mask in _by_length(seq, starts, stops):
+        _, radius, _, deviation, _ = _circle_fits(points, mask, line_tol=tol)
+        out[sel] = (deviation.max(1) <= tol) & ((count[sel] > 3) | ~np.isfinite(radius))
+    return out
+
+
+def _longest_runs(seq: np.ndarray, starts: np.ndarray, tol: float) -> np.ndarray:
+    """For each start, the last index ``j`` such that ``seq[start..j]`` fits one arc
+    within ``tol`` (``(K,)``), as a galloping search finds it (stops 3, 6, 12, ...
+    points on, then bisection), all starts in step."""
     last = seq.shape[0] - 1
-    if start + 3 > last or not _fits(seq[start:start + 4], tol):
-        short = min(start + 2, last)
-        return short if short > start + 1 and _fits(seq[start:short + 1], tol) else start + 1
-    good, step, bad = start + 3, 3, None
-    while good < last:
-        trial = min(start + 2 * step, last)
-        if _fits(seq[start:trial + 1], tol):
-            good, step = trial, 2 * step
+    starts = np.asarray(starts, dtype=np.int64)
+    good = np.minimum(starts + 1, last)  # two points always fit (a line)
+    bad = np.full(starts.shape, -1)
+    # Three points (which must lie on a line), four, then 7, 13, 25, ...
+    offsets = np.array([2] + [3 * 2 ** k for k in range(_GALLOP - 1)])
+    stops = np.minimum(starts[:, None] + offsets, last)
+    fits = _window_fits(seq, np.repeat(starts, offsets.size), stops.ravel(), tol).reshape(stops.shape)
+    three, four = fits[:, 0], fits[:, 1]
+    short = (starts + 3 > last) | ~four
+    good = np.where(short & three & (stops[:, 0] > starts + 1), stops[:, 0], good)
+    pending = np.flatnonzero(~short)
+    rounds = 0
+    while pending.size:
+        if rounds:
+            # Beyond 48 points, two stops a call: the fits grow with the stops.
+            first = _GALLOP - 1 + 2 * (rounds - 1)
+            offsets = 3 * 2 ** np.arange(first, first + 2)
+            stops = np.minimum(starts[pending, None] + offsets, last)
+            fits = _window_fits(seq, np.repeat(starts[pending], offsets.size), stops.ravel(),
+                                tol).reshape(stops.shape)
         else:
-            bad = trial
-            break
-    if bad is None:
-        return good
-    while bad - good > 1:
-        mid = (good + bad) // 2
-        if _fits(seq[start:mid + 1], tol):
-            good = mid
-        else:
-            bad = mid
+            stops, fits = stops[pending, 1:], fits[pending, 1:]
+        failed = ~fits
+        any_failed = failed.any(1)
+        j = failed.argmax(1)
+        rows = np.arange(pending.size)
+        before = np.where(j > 0, stops[rows, np.maximum(j - 1, 0)], good[pending])
+        good[pending] = np.where(any_failed, before, stops[:, -1])
+        bad[pending] = np.where(any_failed, stops[rows, j], -1)
+        pending = pending[~any_failed & (good[pending] < last)]
+        rounds += 1
+    pending = np.flatnonzero(bad - good > 1)
+    while pending.size:
+        # The midpoints of the next levels of each bisection, fitted at once.
+        chains, mids = [], []
+        for i in pending.tolist():
+            frontier = [(int(good[i]), int(bad[i]))]
+            for _ in range(_LEVELS):
+                below = []
+                for lo, hi in frontier:
+                    if hi - lo > 1:
+                        mid = (lo + hi) // 2
+                        chains.append(i)
+                        mids.append(mid)
+                        below += [(lo, mid), (mid, hi)]
+                frontier = below
+        fits = _window_fits(seq, starts[chains], np.array(mids), tol)
+        result = dict(zip(zip(chains, mids), fits.tolist()))
+        for i in pending.tolist():
+            lo, hi = int(good[i]), int(bad[i])
+            for _ in range(_LEVELS):
+                if hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    lo, hi = (mid, hi) if result[(i, mid)] else (lo, mid)
+            good[i], bad[i] = lo, hi
+        pending = pending[bad[pending] - good[pending] > 1]
     return good
 
 
 def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
-    runs, start = [], 0
-    while start < seq.shape[0] - 1:
-        stop = _longest_run(seq, start, tol)
+    """Maximal runs from the first point on: each the longest from where the last ended.
+
+    The data are cut into blocks of about :data:`_BLOCK_RUNS` runs, whose runs are
+    searched in step.  The runs from the start of a block usually meet the runs carried
+    on from the block before within a few, and from there they are the same.  Where they
+    do not (data periodic at the run length, such as a helix), the carried runs join the
+    block's after :data:`_REPAIRS` runs by two runs of equal length to the block's first
+    point beyond the next run's reach, where those fit: a joint moves, and the count
+    stays where the two runs span what two runs of the search would.  (One short run
+    there instead, with blocks of 32 runs, cost the 3,000-point helix 81 segments.)"""
+    last = seq.shape[0] - 1
+    probes = np.unique(np.linspace(0, last - 1, 16).astype(np.int64))
+    typical = int(np.median(_longest_runs(seq, probes, tol) - probes))
+    size = max(256, _BLOCK_RUNS * typical)
+    firsts = np.arange(0, last, size)
+    ends = np.append(firsts[1:], last)
+    after, current = {}, firsts.copy()
+    active = current < ends
+    while active.any():
+        at = current[active]
+        stops = _longest_runs(seq, at, tol)
+        after.update(zip(at.tolist(), stops.tolist()))
+        current[active] = stops
+        active = current < ends
+    searched = sorted(after)
+    known = set(searched)
+    runs, start, missed = [], 0, 0
+    while start < last:
+        if start in known:
+            stop, missed = after[start], 0
+        else:
+            stop = int(_longest_runs(seq, np.array([start]), tol)[0])
+            missed += 1
+            i = bisect.bisect_right(searched, stop)
+            if missed > _REPAIRS and i < len(searched):
+                # Two runs of equal length to the block's first point beyond this run's
+                # reach, where they fit: as many runs as the search from here would give.
+                joint = searched[i]
+                middle = (start + joint) // 2
+                if middle - start >= 3 and _window_fits(seq, np.array([start, middle]),
+                                                        np.array([middle, joint]), tol).all():
+                    runs.append((start, middle))
+                    start, stop = middle, joint
         runs.append((start, stop))
         start = stop
     return runs
@@ -341,7 +491,7 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
     if closed and len(spans) > 1:
         # Start again at the joint with the largest tangent jump, so that no run is cut
         # only because the data happen to start inside it.
-        fitted = [_frame(flat[a:b + 1], tol_run) for a, b in spans]
+        fitted = _frames(flat, spans, tol_run)
         jumps = [_angle(torch.as_tensor(fitted[r - 1][4]), torch.as_tensor(fitted[r][3]))
                  for r in range(len(spans))]
         offset = spans[max(range(len(spans)), key=lambda r: jumps[r])][0]
@@ -349,10 +499,8 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
         flat = seq.detach().cpu().numpy().astype(np.float64)
         spans = _greedy(flat, tol_run)
     spans = _settle_joints(flat, spans, tol_run)
-    pieces = []
-    for a, b in spans:
-        pieces.extend(_cut_long(flat, a, b, max_sweep, tol_run))
-    described = [_describe(flat[a:b + 1], tol_run, like=seq) for a, b in pieces]
+    pieces = _cut_long(flat, spans, max_sweep, tol_run)
+    described = [_described(frame, seq) for frame in _frames(flat, pieces, tol_run)]
     ends = [(_project(seq[a], d), _project(seq[b], d)) for (a, b), d in zip(pieces, described)]
     if data.shape[1] == 2 and len(pieces) > 2:
         pieces, described, ends, shift = _sparse_fillets(seq, pieces, described, ends,
@@ -404,18 +552,20 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
                 torch.stack([p for p, _ in ends]), torch.stack([q for _, q in ends]), vertex)
 
 
-def _model_deviation(points: np.ndarray, model) -> np.ndarray:
-    """Distances ``(L,)`` of ``points`` to a fitted circle or line ``model`` (the first,
-    second, third and fifth results of :func:`_circle_fit`)."""
-    centre, radius, normal, direction = model
-    rel = points - centre
-    if not np.isfinite(radius):
-        return _row_norms(rel - (rel @ direction)[:, None] * direction)
-    if points.shape[1] == 3:
-        off = rel @ normal
-        rel = rel - off[:, None] * normal
-        return np.sqrt((_row_norms(rel) - radius) ** 2 + off ** 2)
-    return np.abs(_row_norms(rel) - radius)
+def _model_deviations(points: np.ndarray, centre, radius, normal, direction) -> np.ndarray:
+    """Distances ``(B, L)`` of ``points (B, L, d)`` to fitted circles or lines (the
+    first, second, third and fifth results of :func:`_circle_fits`)."""
+    rel = points - centre[:, None]
+    line = ~np.isfinite(radius)
+    to_line = _row_norms(rel - (rel @ direction[..., None]) * direction[:, None])
+    finite = np.where(line, 0.0, radius)[:, None]
+    if points.shape[2] == 3:
+        off = (rel @ normal[..., None])[..., 0]
+        in_plane = _row_norms(rel - off[..., None] * normal[:, None])
+        to_circle = np.sqrt((in_plane - finite) ** 2 + off ** 2)
+    else:
+        to_circle = np.abs(_row_norms(rel) - finite)
+    return np.where(line[:, None], to_line, to_circle)
 
 
 def _settle_joints(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
@@ -426,45 +576,80 @@ def _settle_joints(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
     Greedy runs are as long as the tolerance allows, so a run swallows the first points
     of its successor (a straight run the start of the fillet after it); settled joints
     fall where the shape changes, so that data sampled from arcs and lines give back
-    those arcs and lines exactly."""
+    those arcs and lines exactly.  The joints are settled in order, each after the one
+    before has moved; every joint is first settled at once as if none moved, which is
+    what each gets where the joint before it stays."""
     spans = list(spans)
     for _ in range(rounds):
         moved = False
+        pairs = [r for r in range(len(spans) - 1) if spans[r + 1][1] - spans[r][0] >= 4]
+        guessed = dict(zip(pairs, _settled(seq, [(spans[r][0], spans[r][1], spans[r + 1][1])
+                                                  for r in pairs], tol)))
         for r in range(len(spans) - 1):
             (a, j), (_, b) = spans[r], spans[r + 1]
             if b - a < 4:
                 continue
-            pts = seq[a:b + 1]
-            first = _circle_fit(seq[a:j + 1], line_tol=tol)
-            second = _circle_fit(seq[j:b + 1], line_tol=tol)
-            dev1 = _model_deviation(pts, (first[0], first[1], first[2], first[4]))
-            dev2 = _model_deviation(pts, (second[0], second[1], second[2], second[4]))
-            worst = np.maximum(np.maximum.accumulate(dev1), np.maximum.accumulate(dev2[::-1])[::-1])
-            worst[0], worst[-1] = np.inf, np.inf  # each run keeps two points
-            k = a + int(worst.argmin())
-            if k != j and float(worst[k - a]) < float(worst[j - a]):
-                spans[r], spans[r + 1] = (a, k), (k, b)
+            k = guessed.get(r)
+            if k is None or k[0] != a:
+                k = _settled(seq, [(a, j, b)], tol)[0]
+            if k[1] != j:
+                spans[r], spans[r + 1] = (a, k[1]), (k[1], b)
                 moved = True
         if not moved:
             break
     return spans
 
 
-def _frame(points: np.ndarray, tol: float):
-    """A run's fit (numpy): ``(centre, radius, normal, t_in, t_out, sweep, largest
-    deviation)``."""
-    centre, radius, normal, dev, direction = _circle_fit(points, line_tol=tol)
-    t_in, t_out, sweep = _arc_frame(points, centre, radius, normal, direction)
-    return centre, radius, normal, t_in, t_out, sweep, float(dev.max())
+def _settled(seq: np.ndarray, triples, tol: float) -> list[tuple[int, int]]:
+    """For each two runs ``a..j`` and ``j..b`` of ``triples``, ``(a, k)``: the joint
+    ``k`` that :func:`_settle_joints` moves ``j`` to (``j`` itself where none is better)."""
+    a, j, b = (np.array([t[i] for t in triples], dtype=np.int64) for i in range(3))
+    out = [(int(x), int(y)) for x, y in zip(a, j)]
+    for sel, points, mask in _by_length(seq, a, b):
+        deviations = []
+        for lo, hi in ((a[sel], j[sel]), (j[sel], b[sel])):
+            centre, radius, normal, _, direction = _circle_fits(*_windows(seq, lo, hi), line_tol=tol)
+            deviations.append(_model_deviations(points, centre, radius, normal, direction) * mask)
+        before = np.maximum.accumulate(deviations[0], axis=1)
+        after = np.maximum.accumulate(deviations[1][:, ::-1], axis=1)[:, ::-1]
+        worst = np.where(mask, np.maximum(before, after), np.inf)
+        rows = np.arange(sel.size)
+        worst[:, 0], worst[rows, b[sel] - a[sel]] = np.inf, np.inf  # each run keeps two points
+        k = worst.argmin(1)
+        joint = j[sel] - a[sel]
+        better = (k != joint) & (worst[rows, k] < worst[rows, joint])
+        for i in np.flatnonzero(better):
+            out[sel[i]] = (int(a[sel[i]]), int(a[sel[i]] + k[i]))
+    return out
+
+
+def _frames(seq: np.ndarray, spans, tol: float) -> list[tuple]:
+    """The fits of runs ``seq[a..b]`` for ``(a, b)`` in ``spans`` (numpy): each
+    ``(centre, radius, normal, t_in, t_out, sweep, largest deviation)``."""
+    starts = np.array([a for a, _ in spans], dtype=np.int64)
+    stops = np.array([b for _, b in spans], dtype=np.int64)
+    out = [None] * len(spans)
+    for sel, points, mask in _by_length(seq, starts, stops):
+        centre, radius, normal, deviation, direction = _circle_fits(points, mask, line_tol=tol)
+        t_in, t_out, sweep = _arc_frames(points, mask, centre, radius, normal, direction)
+        largest = deviation.max(1)
+        for i, at in enumerate(sel.tolist()):
+            out[at] = (centre[i], radius[i], normal[i], t_in[i], t_out[i], sweep[i], float(largest[i]))
+    return out
+
+
+def _described(frame, like: Tensor):
+    """A run's fit (:func:`_frames`) as tensors of the dtype and device of ``like``."""
+    return tuple(torch.as_tensor(np.asarray(x, dtype=np.float64)).to(like) for x in frame)
 
 
 def _describe(points: Tensor | np.ndarray, tol: float, like: Tensor | None = None):
-    """:func:`_frame` as tensors of the dtype and device of ``like`` (or ``points``)."""
+    """The fit of one run ``points (L, d)`` (:func:`_frames`) as tensors of the dtype
+    and device of ``like`` (or ``points``)."""
     like = points if like is None else like
     if isinstance(points, Tensor):
         points = points.detach().cpu().numpy().astype(np.float64)
-    return tuple(torch.as_tensor(np.asarray(x, dtype=np.float64)).to(like)
-                 for x in _frame(points, tol))
+    return _described(_frames(points, [(0, points.shape[0] - 1)], tol)[0], like)
 
 
 def _project(point: Tensor, described) -> Tensor:
@@ -732,18 +917,24 @@ def _perp2(v: Tensor) -> Tensor:
     return torch.stack([-v[1], v[0]])
 
 
-def _cut_long(seq: np.ndarray, a: int, b: int, max_sweep: float, tol: float) -> list[tuple[int, int]]:
-    """Run ``a..b`` cut at data points into runs of equal sweep, at most ``max_sweep``."""
-    points = seq[a:b + 1]
-    centre, radius, normal, _, _ = _circle_fit(points, line_tol=tol)
-    if not np.isfinite(radius):
-        return [(a, b)]
-    turned = np.concatenate([[0.0], np.abs(np.cumsum(_turning(points - centre, normal)))])
-    sweep = float(turned[-1])
-    parts = max(1, math.ceil(sweep / max_sweep - 1e-9))
-    if parts == 1:
-        return [(a, b)]
-    targets = np.arange(1, parts) * (sweep / parts)
-    inner = np.abs(turned[None, :] - targets[:, None]).argmin(1).tolist()
-    cuts = sorted(set([0, *inner, b - a]))
-    return [(a + cuts[i], a + cuts[i + 1]) for i in range(len(cuts) - 1)]
+def _cut_long(seq: np.ndarray, spans, max_sweep: float, tol: float) -> list[tuple[int, int]]:
+    """Runs ``seq[a..b]`` for ``(a, b)`` in ``spans``, each cut at data points into runs
+    of equal sweep, at most ``max_sweep``."""
+    starts = np.array([a for a, _ in spans], dtype=np.int64)
+    stops = np.array([b for _, b in spans], dtype=np.int64)
+    cut = {}
+    for sel, points, mask in _by_length(seq, starts, stops):
+        centre, radius, normal, _, _ = _circle_fits(points, mask, line_tol=tol)
+        arc = np.isfinite(radius)
+        with np.errstate(invalid="ignore"):
+            turned = np.abs(np.cumsum(_turning(points - centre[:, None], normal) * mask[:, 1:], 1))
+        sweep = np.where(arc, turned[np.arange(sel.size), mask.sum(1) - 2], 0.0)
+        for i in np.flatnonzero(arc & (sweep / max_sweep - 1e-9 > 1)):
+            a, b = spans[sel[i]]
+            parts = math.ceil(sweep[i] / max_sweep - 1e-9)
+            along = np.concatenate([[0.0], turned[i, :b - a]])
+            targets = np.arange(1, parts) * (sweep[i] / parts)
+            inner = np.abs(along[None, :] - targets[:, None]).argmin(1).tolist()
+            cuts = sorted(set([0, *inner, b - a]))
+            cut[int(sel[i])] = [(a + cuts[k], a + cuts[k + 1]) for k in range(len(cuts) - 1)]
+    return [piece for r, span in enumerate(spans) for piece in cut.get(r, [span])]

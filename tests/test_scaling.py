@@ -139,3 +139,66 @@ def test_bench_scaling_quick_writes_its_table(tmp_path):
         assert "failed" not in row, (key, row)
         assert row["seconds"] > 0 and row["peak_gib"] > 0
     assert table["points:500"]["reference_segments"] == table["points:500"]["segments"]
+
+
+def _noisy_spiral(count: int = 600) -> torch.Tensor:
+    u = torch.linspace(0, 6 * math.pi, count, dtype=torch.float64)
+    g = torch.Generator().manual_seed(3)
+    return torch.stack([u * torch.cos(u), u * torch.sin(u)], 1) + 0.02 * torch.randn(count, 2, generator=g)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_circle_fits_of_padded_runs_equal_fits_one_at_a_time(dim):
+    from evolution._segment import _circle_fit, _circle_fits, _windows
+    data = (_noisy_spiral() if dim == 2 else helix_turns_points(12, 600)).numpy()
+    g = torch.Generator().manual_seed(0)
+    starts = torch.randint(0, 540, (40,), generator=g).numpy()
+    stops = starts + torch.randint(1, 60, (40,), generator=g).numpy()
+    batched = _circle_fits(*_windows(data, starts, stops), line_tol=0.01)
+    for i, (a, b) in enumerate(zip(starts, stops)):
+        alone = _circle_fit(data[a:b + 1], line_tol=0.01)
+        assert math.isfinite(alone[1]) == math.isfinite(batched[1][i])
+        scale = 1.0 + (alone[1] if math.isfinite(alone[1]) else 0.0)
+        assert abs(alone[3] - batched[3][i][:b - a + 1]).max() <= 1e-9 * scale
+        assert (batched[3][i][b - a + 1:] == 0).all()  # padding holds no deviation
+        assert abs(alone[0] - batched[0][i]).max() <= 1e-9 * scale
+
+
+@pytest.mark.parametrize("case, block_runs", [("spiral", 256), ("spiral", 4), ("helix", 256)])
+def test_runs_searched_in_step_are_those_of_a_search_one_at_a_time(case, block_runs, monkeypatch):
+    # A galloping search, one fit at a time, as the run search used to be.
+    from evolution import _segment
+    from evolution._segment import _greedy, _longest_runs, _window_fits
+    # Small blocks: the runs of each block's search must meet the runs carried into it
+    # (data that are not periodic), and from there be the same.
+    monkeypatch.setattr(_segment, "_BLOCK_RUNS", block_runs)
+    data = (_noisy_spiral() if case == "spiral" else helix_turns_points(40, 1000)).numpy()
+    tol = 0.05
+
+    def fits(a, b):
+        return bool(_window_fits(data, torch.tensor([a]).numpy(), torch.tensor([b]).numpy(), tol)[0])
+
+    def longest(start):
+        last = data.shape[0] - 1
+        if start + 3 > last or not fits(start, start + 3):
+            short = min(start + 2, last)
+            return short if short > start + 1 and fits(start, short) else start + 1
+        good, step, bad = start + 3, 3, None
+        while good < last:
+            trial = min(start + 2 * step, last)
+            if not fits(start, trial):
+                bad = trial
+                break
+            good, step = trial, 2 * step
+        while bad is not None and bad - good > 1:
+            mid = (good + bad) // 2
+            good, bad = (mid, bad) if fits(start, mid) else (good, mid)
+        return good
+
+    starts = list(range(0, data.shape[0] - 1, 7))
+    assert _longest_runs(data, torch.tensor(starts).numpy(), tol).tolist() == [longest(s) for s in starts]
+    runs, start = [], 0
+    while start < data.shape[0] - 1:
+        runs.append((start, longest(start)))
+        start = runs[-1][1]
+    assert _greedy(data, tol) == runs
