@@ -294,12 +294,13 @@ def _turning(rel: np.ndarray, normal: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------- the split
-# A run's end is sought as a galloping search would (stops 3, 6, 12, ... points on, then
-# bisection), with the stops of several steps fitted at once: the same runs, in a few
-# calls.  Gallop stops per call:
-_GALLOP = 6
-# ... and levels of the bisection per call (2^levels − 1 stops).
+# A run's end is sought as a galloping search would (:func:`_run_end`), with the stops of
+# several of its steps fitted at once: the same runs, in a few calls.  Gallop stops per
+# call, levels of the bisection per call (2^levels − 1 stops), and the most stops fitted
+# up front:
+_GALLOP = 2
 _LEVELS = 3
+_DENSE = 32
 # Runs are fitted in one group while the padded points are at most this many times the
 # points, or this many in all (a group's call costs about as much as a thousand padded
 # points), else in groups of like length.
@@ -339,68 +340,71 @@ def _window_fits(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray, tol: fl
     return out
 
 
-def _longest_runs(seq: np.ndarray, starts: np.ndarray, tol: float) -> np.ndarray:
-    """For each start, the last index ``j`` such that ``seq[start..j]`` fits one arc
-    within ``tol`` (``(K,)``), as a galloping search finds it (stops 3, 6, 12, ...
-    points on, then bisection), all starts in step."""
-    last = seq.shape[0] - 1
-    starts = np.asarray(starts, dtype=np.int64)
-    good = np.minimum(starts + 1, last)  # two points always fit (a line)
-    bad = np.full(starts.shape, -1)
-    # Three points (which must lie on a line), four, then 7, 13, 25, ...
-    offsets = np.array([2] + [3 * 2 ** k for k in range(_GALLOP - 1)])
-    stops = np.minimum(starts[:, None] + offsets, last)
-    fits = _window_fits(seq, np.repeat(starts, offsets.size), stops.ravel(), tol).reshape(stops.shape)
-    three, four = fits[:, 0], fits[:, 1]
-    short = (starts + 3 > last) | ~four
-    good = np.where(short & three & (stops[:, 0] > starts + 1), stops[:, 0], good)
-    pending = np.flatnonzero(~short)
-    rounds = 0
-    while pending.size:
-        if rounds:
-            # Beyond 48 points, two stops a call: the fits grow with the stops.
-            first = _GALLOP - 1 + 2 * (rounds - 1)
-            offsets = 3 * 2 ** np.arange(first, first + 2)
-            stops = np.minimum(starts[pending, None] + offsets, last)
-            fits = _window_fits(seq, np.repeat(starts[pending], offsets.size), stops.ravel(),
-                                tol).reshape(stops.shape)
-        else:
-            stops, fits = stops[pending, 1:], fits[pending, 1:]
-        failed = ~fits
-        any_failed = failed.any(1)
-        j = failed.argmax(1)
-        rows = np.arange(pending.size)
-        before = np.where(j > 0, stops[rows, np.maximum(j - 1, 0)], good[pending])
-        good[pending] = np.where(any_failed, before, stops[:, -1])
-        bad[pending] = np.where(any_failed, stops[rows, j], -1)
-        pending = pending[~any_failed & (good[pending] < last)]
-        rounds += 1
-    pending = np.flatnonzero(bad - good > 1)
-    while pending.size:
-        # The midpoints of the next levels of each bisection, fitted at once.
-        chains, mids = [], []
-        for i in pending.tolist():
-            frontier = [(int(good[i]), int(bad[i]))]
+def _run_end(start: int, last: int, known: dict):
+    """The galloping search for the end of the run from ``start`` (stops 3, 6, 12, ...
+    points on, then bisection) on the fits ``known`` so far (stop → bool).
+
+    Returns ``(end, [])`` once it is found, else ``(None, stops)``: the stop the search
+    needs next, with those it will need after it whichever way the fit goes."""
+    if start + 3 > last or known.get(start + 3) is False:
+        short = min(start + 2, last)
+        if short <= start + 1:
+            return start + 1, []
+        if short not in known:
+            return None, [short]
+        return (short if known[short] else start + 1), []
+    if start + 3 not in known:
+        return None, [start + 2, start + 3]
+    good, step, bad = start + 3, 3, None
+    while good < last:
+        trial = min(start + 2 * step, last)
+        if trial not in known:
+            return None, sorted({min(start + 2 * step * 2 ** k, last) for k in range(_GALLOP)})
+        if not known[trial]:
+            bad = trial
+            break
+        good, step = trial, 2 * step
+    while bad is not None and bad - good > 1:
+        mid = (good + bad) // 2
+        if mid not in known:
+            frontier, stops = [(good, bad)], []
             for _ in range(_LEVELS):
                 below = []
                 for lo, hi in frontier:
                     if hi - lo > 1:
-                        mid = (lo + hi) // 2
-                        chains.append(i)
-                        mids.append(mid)
-                        below += [(lo, mid), (mid, hi)]
+                        centre = (lo + hi) // 2
+                        stops.append(centre)
+                        below += [(lo, centre), (centre, hi)]
                 frontier = below
-        fits = _window_fits(seq, starts[chains], np.array(mids), tol)
-        result = dict(zip(zip(chains, mids), fits.tolist()))
-        for i in pending.tolist():
-            lo, hi = int(good[i]), int(bad[i])
-            for _ in range(_LEVELS):
-                if hi - lo > 1:
-                    mid = (lo + hi) // 2
-                    lo, hi = (mid, hi) if result[(i, mid)] else (lo, mid)
-            good[i], bad[i] = lo, hi
-        pending = pending[bad[pending] - good[pending] > 1]
-    return good
+            return None, stops
+        good, bad = (mid, bad) if known[mid] else (good, mid)
+    return good, []
+
+
+def _longest_runs(seq: np.ndarray, starts: np.ndarray, tol: float, typical: int = 6) -> np.ndarray:
+    """For each start, the last index ``j`` such that ``seq[start..j]`` fits one arc
+    within ``tol`` (``(K,)``), as the galloping search of :func:`_run_end` finds it.
+    The searches go in step, the stops each needs next fitted in one call; the first
+    call fits every stop up to twice a ``typical`` run's length, which holds the whole
+    search of such a run."""
+    last = seq.shape[0] - 1
+    starts = [int(x) for x in np.asarray(starts).tolist()]
+    known = [dict() for _ in starts]
+    dense = min(max(2 * typical, 12), _DENSE)
+    wanted = {i: [min(x + k, last) for k in range(2, dense + 1)] for i, x in enumerate(starts)}
+    end = [0] * len(starts)
+    while wanted:
+        chains = [i for i, stops in wanted.items() for _ in stops]
+        stops = np.array([stop for i in wanted for stop in wanted[i]], dtype=np.int64)
+        fits = _window_fits(seq, np.array([starts[i] for i in chains], dtype=np.int64), stops, tol)
+        for i, stop, fit in zip(chains, stops.tolist(), fits.tolist()):
+            known[i][stop] = fit
+        for i in list(wanted):
+            found, wanted[i] = _run_end(starts[i], last, known[i])
+            if found is not None:
+                end[i] = found
+                del wanted[i]
+    return np.array(end, dtype=np.int64)
 
 
 def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
@@ -424,7 +428,7 @@ def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
     active = current < ends
     while active.any():
         at = current[active]
-        stops = _longest_runs(seq, at, tol)
+        stops = _longest_runs(seq, at, tol, typical)
         after.update(zip(at.tolist(), stops.tolist()))
         current[active] = stops
         active = current < ends
@@ -435,7 +439,7 @@ def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
         if start in known:
             stop, missed = after[start], 0
         else:
-            stop = int(_longest_runs(seq, np.array([start]), tol)[0])
+            stop = int(_longest_runs(seq, np.array([start]), tol, typical)[0])
             missed += 1
             i = bisect.bisect_right(searched, stop)
             if missed > _REPAIRS and i < len(searched):
