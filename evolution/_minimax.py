@@ -15,7 +15,8 @@ they form, which share no data point, each get their own z in one program (the s
 the z's is minimised, which minimises each).  Every region's misses are worked on at
 once, and the programs grow with the misses, not with the curve: one global program of
 500 segments took HiGHS 1 s and lowered one region per step.  Without a target every
-point is a miss and the step is the global one above.
+point is a miss and the step is the global one above; a curve of a few hundred
+parameters, whose whole program is cheap, also moves all of them.
 
 A step is accepted when the largest distance, measured again with fresh foot points,
 falls (or, where only some regions' own largest fell, when the step of those regions
@@ -58,6 +59,8 @@ _ACTIVE = 0.5
 _SMALLEST_RADIUS = 1e-9
 # Rounds by which the free columns grow from those of the rows over the target.
 _GROW = 2
+# Curves of up to this many parameters move all of them.
+_GLOBAL_COLUMNS = 400
 
 
 def _unit(v: Tensor) -> Tensor:
@@ -129,13 +132,18 @@ def _regions(a: scipy.sparse.csr_matrix, over: np.ndarray):
     """The independent parts of a step that lowers the rows ``over (R,) bool``.
 
     The free columns are those of the rows over, grown twice through the rows they
-    share (a couple of segments on either side); columns that rows join form one region.
+    share (a couple of segments on either side), or all of a curve of at most
+    :data:`_GLOBAL_COLUMNS` parameters; columns that rows join form one region.
     Returns ``(columns (F,), column_region (F,), rows (T,), row_region (T,))``: the free
     columns, the rows that touch them, and the region of each."""
     pattern = a.copy()
     pattern.data = np.ones_like(pattern.data)
     free = np.zeros(a.shape[1], bool)
     free[pattern[over].indices] = True
+    if a.shape[1] <= _GLOBAL_COLUMNS:
+        # A small curve's program is cheap whole, and a local step cannot shift it as a
+        # whole (the 3,000-point helix of 19 segments stalled at 1.04 tol).
+        free[:] = True
     for _ in range(_GROW):
         touching = (pattern @ free) > 0
         free[pattern[touching].indices] = True
