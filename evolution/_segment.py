@@ -314,8 +314,9 @@ _REPAIRS = 2
 
 
 def _by_length(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray):
-    """The runs ``seq[start..stop]`` in groups of like length (padding to the longest
-    costs the others): ``(selection, points (B, L, d), mask (B, L))`` for each group."""
+    """The runs ``seq[start..stop]`` padded to one length, in one group where the padding
+    costs little (:data:`_PADDING`, :data:`_ONE_GROUP`), else in groups of like length:
+    ``(selection, points (B, L, d), mask (B, L))`` for each group."""
     count = stops - starts + 1
     if not count.size:
         return
