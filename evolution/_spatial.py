@@ -26,6 +26,8 @@ _FEW_PAIRS = 1 << 16
 #: Upper bounds are compared with this relative slack (and at least a thousand rounding
 #: units), so rounding never prunes the segment that holds the minimum.
 _UPPER_SLACK = 1e-9
+#: Up to this many candidate pairs, all are solved in one call (small fits are call-bound).
+_ONE_SOLVE = 1 << 10
 
 
 def _box_distance(points: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
@@ -257,6 +259,10 @@ def closest_on_candidates(points: Tensor, point: Tensor, seg: Tensor, lo: Tensor
     segment) is solved first; the others only where their box is nearer than that
     solution, which is exact and leaves few pairs to solve."""
     m = points.shape[0]
+    if point.shape[0] <= _ONE_SOLVE:
+        # Few pairs: one solve of them all costs less than two calls and the pruning.
+        t, d2 = solve(point, seg)
+        return t[first_minimum(point, d2, m, seg)]
     t_first, d2_first = solve(point[:m], seg[:m])
     rest_p, rest_s = point[m:], seg[m:]
     reach = d2_first.sqrt() * (1 + max(_UPPER_SLACK, 1e3 * torch.finfo(points.dtype).eps))

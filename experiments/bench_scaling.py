@@ -95,8 +95,11 @@ def run_case(spec: str) -> dict:
         from . import ph_examples
         if parts[1] == "example1":
             ph_examples.example1()  # warm-up
-            result = ph_examples.example1()[0]
+            # A 0.1 s fit is at the mercy of a shared machine's noise: the median of 5.
+            runs = sorted((ph_examples.example1()[0] for _ in range(5)), key=lambda r: r.seconds)
+            result = runs[2]
             row = _row(result, 1.0)
+            row["seconds_all"] = [r.seconds for r in runs]
             row.pop("max_error_tol")
             row["max_error"] = result.max_error
             points = 60
