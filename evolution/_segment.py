@@ -507,20 +507,18 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
     pieces = _cut_long(flat, spans, max_sweep, tol_run)
     described = [_described(frame, seq) for frame in _frames(flat, pieces, tol_run)]
     ends = [(_project(seq[a], d), _project(seq[b], d)) for (a, b), d in zip(pieces, described)]
+    cut = []
     if data.shape[1] == 2 and len(pieces) > 2:
-        pieces, described, ends, shift = _sparse_fillets(seq, pieces, described, ends,
-                                                         tol_run, closed)
+        noisy = _noise_limited([b - a + 1 for a, b in pieces])
+        pieces, described, ends, shift, cut = _sparse_fillets(
+            seq, pieces, described, ends, tol_run, closed, None if noisy else corner_angle)
         if shift:
             offset = (offset + shift) % m
             seq = torch.cat([torch.roll(data, -offset, 0), torch.roll(data, -offset, 0)[:1]])
     centre, radius, normal, t_in, t_out, sweep, dev = (list(x) for x in zip(*described))
     r_count = len(pieces)
     corner = torch.zeros(r_count + 1, dtype=torch.bool)
-    sizes = [b - a + 1 for a, b in pieces]
-    # Where most runs hold four points or fewer, the data are noise at this tolerance
-    # (four points fit some circle almost whatever they are): their tangent jumps say
-    # nothing about corners.
-    noisy = sorted(sizes)[len(sizes) // 2] <= 4 and r_count > 4
+    noisy = _noise_limited([b - a + 1 for a, b in pieces])
     if corner_angle is not None and not noisy:
         # A run's end tangent is known to about atan(2 tol / chord): its points may lie
         # anywhere within tol of its arc.
@@ -530,15 +528,21 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
             margin = doubt[r - 1] + doubt[r % r_count]
             if _angle(t_out[r - 1], t_in[r % r_count]) > corner_angle + margin:
                 corner[r] = True
+        corner[cut] = True
         if closed:
-            corner[0] = corner[r_count]
+            corner[0] = corner[0] | corner[r_count]
+            corner[r_count] = corner[0]
     vertex = torch.zeros(r_count + 1, dtype=torch.bool)
     if corner_angle is not None and not noisy and data.shape[1] == 2:
         # A corner of an outline sampled at equal steps lies between two data points:
         # placed at its data point, the piece on the other side must bend to reach it.
+        # Corners cut by the polyline are sought again from their sides' final runs, and
+        # keep the vertex their chain gave where that fails.
         found, fits = _corner_vertices(seq, pieces, corner, tol_run, corner_angle, closed)
-        starts = {r % r_count: v for r, v in found.items()}
-        stops = {r - 1: v for r, v in found.items()}
+        at = {r: ends[r % r_count][0] for r in (r_count if closed and r == 0 else r for r in cut)}
+        at.update(found)
+        starts = {r % r_count: v for r, v in at.items()}
+        stops = {r - 1: v for r, v in at.items()}
         for j, d in fits.items():
             first, last = _project(seq[pieces[j][0]], d), _project(seq[pieces[j][1]], d)
             if j in starts:
@@ -547,7 +551,7 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
                 d, last = _moved_end(d, last, stops[j], 1), stops[j]
             centre[j], radius[j], normal[j], t_in[j], t_out[j], sweep[j], dev[j] = d
             ends[j] = (first, last)
-        vertex[[r % r_count for r in found]] = True
+        vertex[[r % r_count for r in at]] = True
         if closed:
             vertex[r_count] = vertex[0]
     return Runs(torch.tensor([a for a, _ in pieces]), torch.tensor([b for _, b in pieces]),
@@ -555,6 +559,13 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
                 torch.stack(t_in), torch.stack(t_out), torch.stack(sweep), corner,
                 bool(closed), int(offset), int(m), torch.stack(dev), bool(noisy),
                 torch.stack([p for p, _ in ends]), torch.stack([q for _, q in ends]), vertex)
+
+
+def _noise_limited(sizes: list[int]) -> bool:
+    """Whether most runs hold four points or fewer: the data are noise at this tolerance
+    (four points fit some circle almost whatever they are), and their tangent jumps say
+    nothing about corners."""
+    return sorted(sizes)[len(sizes) // 2] <= 4 and len(sizes) > 4
 
 
 def _model_deviations(points: np.ndarray, centre, radius, normal, direction) -> np.ndarray:
@@ -674,14 +685,24 @@ def _project(point: Tensor, described) -> Tensor:
 _SHORT = 6
 
 
-def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bool):
+def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bool,
+                    corner_angle: float | None = None):
     """Replace each chain of short runs between two long ones by one fillet arc that
     touches both (:func:`evolution._fillet.fillet_between`), where one keeps every point
-    within ``tol``.
+    within ``tol``; or, where the two long runs, extended, meet at a vertex that keeps
+    every point within ``tol`` and turns by more than ``corner_angle``
+    (:func:`evolution._fillet.corner_between`), by that corner.
 
-    Returns ``(pieces, described, ends, shift)``: for closed data the runs may start
-    ``shift`` points later (so that no chain wraps past the end of the list)."""
-    from ._fillet import fillet_between
+    A corner whose vertex falls between samples is cut by the data polyline, and the
+    greedy search covers the cut with a run of two to four points; a fillet of radius
+    ``tol`` or more may then fit too, but one that rounds the corner within ``tol`` is a
+    feature the data do not resolve (see :data:`CORNER_ANGLE`), so the corner wins.
+
+    Returns ``(pieces, described, ends, shift, corners)``: for closed data the runs may
+    start ``shift`` points later (so that no chain wraps past the end of the list);
+    ``corners`` lists the joints ``r`` (before run ``r``) that are such corners, each
+    with ``point_in`` of run ``r`` at its vertex."""
+    from ._fillet import corner_between, fillet_between
 
     count = len(pieces)
     size = [b - a + 1 for a, b in pieces]
@@ -723,7 +744,7 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
                 and long_[after]:
             tasks.append((first, last, before, after))
     if not tasks:
-        return pieces, described, ends, shift
+        return pieces, described, ends, shift, []
     # A long run's joint point often lies on the fillet already (the shape changes between
     # data points), and bends the run's fit to reach it: a side becomes a circle of
     # radius 10^5 that no fillet touches within the tolerance.  So the fillet is first
@@ -745,6 +766,9 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
         return pts[np.arange(i, j + 1) % total]
 
     def attempt(task, use):
+        """``("fillet", found)``, ``("corner", vertex, joint)`` or ``None``; ``joint``
+        is the data point nearest the vertex, in the frame where the run before the
+        chain ends at or after index ``-total``."""
         first, _, before, after = task
         desc_a, a0, a1 = use(before)
         desc_b, b0, b1 = use(after)
@@ -754,8 +778,14 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
             b0, b1 = b0 + total, b1 + total
         if b0 - a1 < 2:
             return None
-        return fillet_between(take(a0, a1), take(a1 + 1, b0 - 1), take(b0, b1), _plain(desc_a),
-                              _plain(desc_b), tol, min_radius=tol)
+        if corner_angle is not None:
+            hit = corner_between(take(a0, a1), take(a1 + 1, b0 - 1), take(b0, b1),
+                                 _plain(desc_a), _plain(desc_b), tol, corner_angle)
+            if hit is not None:
+                return "corner", torch.as_tensor(hit[0]).to(seq), a1 + hit[1]
+        found = fillet_between(take(a0, a1), take(a1 + 1, b0 - 1), take(b0, b1), _plain(desc_a),
+                               _plain(desc_b), tol, min_radius=tol)
+        return None if found is None else ("fillet", found)
 
     fillet_after: dict[int, tuple] = {}
     chain_runs: set[int] = set()
@@ -785,18 +815,25 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
             if found is not None and claim(task):
                 fillet_after[task[0]] = (task[1], found, task[2], task[3])
     if not fillet_after:
-        return pieces, described, ends, shift
-    ends, described = list(ends), list(described)
+        return pieces, described, ends, shift, []
+    ends, described, pieces = list(ends), list(described), list(pieces)
     for r in refitted:
         described[r] = trimmed[r][0]
         ends[r] = (_project(seq[pieces[r][0]], described[r]), _project(seq[pieces[r][1]], described[r]))
     for r, (last, found, before, after) in fillet_after.items():
-        touch_a, touch_b = (torch.as_tensor(x).to(seq) for x in found[3:5])
+        if found[0] == "corner":
+            touch_a = touch_b = found[1]
+            # The sides take the chain's points up to and from the one nearest the vertex.
+            joint = found[2]
+            pieces[before] = (pieces[before][0], joint + (total if before > r else 0))
+            pieces[after] = (joint - (total if after < r else 0), pieces[after][1])
+        else:
+            touch_a, touch_b = (torch.as_tensor(x).to(seq) for x in found[1][3:5])
         described[before] = _moved_end(described[before], ends[before][1], touch_a, 1)
         described[after] = _moved_end(described[after], ends[after][0], touch_b, 0)
         ends[before] = (ends[before][0], touch_a)
         ends[after] = (touch_b, ends[after][1])
-    out_pieces, out_described, out_ends = [], [], []
+    out_pieces, out_described, out_ends, corners = [], [], [], []
     r = 0
     while r < count:
         if r not in fillet_after:
@@ -806,7 +843,13 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
             r += 1
             continue
         last, found, before, after = fillet_after[r]
-        centre, radius, sense, touch_a, touch_b, sweep, deviation = found
+        if found[0] == "corner":
+            # The corner is the joint before the run after the chain: the next one
+            # listed, or the first where the chain ends the list.
+            corners.append(len(out_pieces) if after > r else 0)
+            r = last + 1
+            continue
+        centre, radius, sense, touch_a, touch_b, sweep, deviation = found[1]
         like = seq
         centre_t = torch.as_tensor(centre).to(like)
         touch_a, touch_b = torch.as_tensor(touch_a).to(like), torch.as_tensor(touch_b).to(like)
@@ -817,7 +860,12 @@ def _sparse_fillets(seq: Tensor, pieces, described, ends, tol: float, closed: bo
                               tangent(touch_b), like.new_tensor(sweep), like.new_tensor(deviation)))
         out_ends.append((touch_a, touch_b))
         r = last + 1
-    return out_pieces, out_described, out_ends, shift
+    if closed and out_pieces[0][0] != 0:
+        # A corner moved the joint where the list starts: start at it.
+        first = out_pieces[0][0]
+        out_pieces = [(a - first, b - first) for a, b in out_pieces]
+        shift = (shift + first) % total
+    return out_pieces, out_described, out_ends, shift, corners
 
 
 def _plain(described):

@@ -299,9 +299,41 @@ def test_corners_between_samples_are_placed_at_their_vertices():
     assert float(torch.cdist(placed, vertices).min(1).values.max()) < 1e-3
     result = arcsplines.fit(data, tol=TOL, closed=True)
     check_fit(result, data, TOL)
-    joints = result.curve(torch.tensor(result.corners, dtype=F64))
+    assert len(result.corners) == 5
+    joints = result.curve(torch.tensor(result.corners, dtype=F64)).detach()
     assert float(torch.cdist(joints, vertices).min(1).values.max()) < 1e-3
-    assert len(result.pieces()) <= 10
+    # Seven exact pieces; the two G1 joints of a side line with its arch take a biarc
+    # arc each that does not merge (10 or 11 pieces at 600 to 10,000 points).
+    assert len(result.pieces()) <= 11
+
+
+def _polygon(count: int, sides: int, radius: float = 20.0, turn: float = 0.3) -> torch.Tensor:
+    """``count`` points at equal steps along a regular polygon's outline (closed)."""
+    corners = torch.tensor([[radius * math.cos(turn + 2 * math.pi * k / sides),
+                             radius * math.sin(turn + 2 * math.pi * k / sides)]
+                            for k in range(sides)], dtype=F64)
+    u = torch.arange(count, dtype=F64) * sides / count
+    k = u.floor().long()
+    f = (u - k)[:, None]
+    return corners[k] * (1 - f) + corners[(k + 1) % sides] * f
+
+
+@pytest.mark.parametrize("sides,count", [(3, 203), (4, 401), (5, 777), (6, 1013)])
+def test_corners_cut_by_the_polyline_are_corners(sides, count):
+    # No sample falls on a vertex: the data polyline cuts each corner by a chord, and
+    # the run search covers the cut with a run of two to four points (a tiny arc, or a
+    # chord at half the turn on either side).  Those were fillets of radius ~tol or
+    # missed corners (23 of 28 such polygons came back with 5-9 pieces); a vertex
+    # where the sides meet keeps every point within the tolerance, so it is a corner.
+    data = _polygon(count, sides)
+    runs = evolution.segment_runs(data, TOL, closed=True)
+    assert len(runs.corner_points) == sides
+    result = arcsplines.fit(data, tol=TOL, closed=True)
+    check_fit(result, data, TOL)
+    assert len(result.corners) == sides and len(result.pieces()) == sides
+    vertices = _polygon(sides, sides)
+    joints = result.curve(torch.tensor(result.corners, dtype=F64)).detach()
+    assert float(torch.cdist(joints, vertices).min(1).values.max()) < 1e-6 * 20
 
 
 def test_corners_false_gives_one_g1_curve_and_an_honest_report():

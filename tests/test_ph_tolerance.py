@@ -122,9 +122,13 @@ def fitted(name: str, count: int, rel: float, **options) -> tuple[FitResult, tor
 def test_shape_driven_fit_meets_the_tolerance(name, count, rel):
     result, data, tol = fitted(name, count, rel)
     check_fit(result, data, tol)
-    assert result.curve.order == 2
-    # spans from the shape, not from the old default of two
-    assert result.history[0].segments > 2
+    parts = getattr(result.curve, "parts", [result.curve])
+    assert all(part.order == 2 for part in parts)
+    # The 45° jump of the corner data is a corner; its vertex falls between samples.
+    assert len(result.corners) == (1 if name == "corner" else 0)
+    # spans from the shape, not from the old default of two (counted over the pieces
+    # between corners, each of which starts anew)
+    assert sum(r.segments for r in result.history if r.event == "start") > 2
 
 
 @pytest.mark.parametrize("name,rel", [("ellipse", 3e-3), ("corner", 1e-3)])
@@ -311,7 +315,7 @@ def test_coarsen_undoes_a_refinement(order, knots):
 
 
 def test_coarsen_contract_on_a_fitted_curve():
-    result, data, tol = fitted("corner", 150, 1e-3, coarsen=False)
+    result, data, tol = fitted("wave", 200, 1e-3, coarsen=False)
     fam, s = result.curve.family, result.curve.s.detach()
     units = fam.coarsening_units()
     assert len(units) == fam.num_segments - 1 >= 3
