@@ -57,11 +57,18 @@ def stray_distance(curve, data: Tensor, samples_per_segment: int = 32,
 
 def sampled_stray(points_at, domain, segments: int, closed: bool, data: Tensor,
                   t: Tensor | None = None, samples_per_segment: int = 32,
-                  dtype=torch.float64, device=None) -> float:
+                  dtype=torch.float64, device=None, only: Tensor | None = None) -> float:
     """:func:`stray_distance` of the curve ``points_at(samples) -> (K, d)`` on ``domain``
-    with ``segments`` segments (for callers that hold a family and a state, not a curve)."""
+    with ``segments`` segments (for callers that hold a family and a state, not a curve);
+    ``only (J,)``, optional: the largest over these segments alone."""
     lo, hi = domain
-    samples = torch.linspace(lo, hi, samples_per_segment * segments + 1, dtype=dtype, device=device)
+    if only is None:
+        samples = torch.linspace(lo, hi, samples_per_segment * segments + 1, dtype=dtype, device=device)
+    else:
+        steps = torch.arange(samples_per_segment + 1, dtype=dtype, device=device) / samples_per_segment
+        samples = (lo + only.to(device=device, dtype=dtype)[:, None] + steps).reshape(-1)
+        if samples.numel() == 0:
+            return 0.0
     near = None
     if t is not None:
         order = torch.argsort(t)

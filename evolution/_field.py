@@ -125,13 +125,15 @@ class GaussNewtonField(nn.Module):
         return GaussNewtonField(settings.pop("family"), settings.pop("data"), **settings)
 
     @torch.no_grad()
-    def measure(self, s: Tensor, family: ShapeFamily | None = None) -> tuple[Tensor, Tensor]:
+    def measure(self, s: Tensor, family: ShapeFamily | None = None,
+                index: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Foot parameters ``(M,)`` and orthogonal distances ``(M,)`` of the data on the
         curve ``s`` of ``family`` (default: the field's), without the rest of an
-        evaluation."""
+        evaluation; with ``index (K,)``, of ``data[index]`` only (``(K,)`` each)."""
         family = self.family if family is None else family
-        t = family.foot_points(s, self.data, exhaustive=self.exhaustive_search)
-        return t, (family.points(s, t) - self.data).norm(dim=1)
+        data = self.data if index is None else self.data[index]
+        t = family.foot_points(s, data, exhaustive=self.exhaustive_search)
+        return t, (family.points(s, t) - data).norm(dim=1)
 
     def forward(self, tau: Tensor, s: Tensor) -> Tensor:
         """ṡ at ``s: (P,)``; ``tau`` is unused (the field is autonomous)."""

@@ -91,7 +91,7 @@ def _polish(field, result: EvolutionResult, stopping: Stopping, minimax_steps: i
     if stopping.outlier_distance is None:
         s_new, t, distances, accepted = minimax_polish(
             family, result.s, field.data, minimax_steps, target=stopping.tol,
-            measure=lambda state: field.measure(state, family))
+            measure=lambda state, index=None: field.measure(state, family, index))
     else:
         inliers = field.data[result.distances <= stopping.outlier_distance]
         s_new, _, _, accepted = minimax_polish(family, result.s, inliers, minimax_steps,

@@ -61,6 +61,15 @@ _SMALLEST_RADIUS = 1e-9
 _GROW = 2
 # Curves of up to this many parameters move all of them.
 _GLOBAL_COLUMNS = 400
+# A step that shapes at most this share of the segments is measured locally, on the
+# points with feet on those segments or this many segments either side of them.
+_LOCAL_SHARE = 0.25
+_NEAR = 2
+# A local step's program holds the rows of points with feet this many segments or fewer
+# from a point over the target: the free columns grow _GROW times through shared rows,
+# a few segments each time (three per primary arc in the arc family), and the rows that
+# touch them join.
+_ROW_REACH = 12 * (_GROW + 1)
 
 
 def _unit(v: Tensor) -> Tensor:
@@ -128,6 +137,23 @@ def _rows(family, s: Tensor, t: Tensor, data: Tensor):
     return e.double().cpu().numpy(), a, scale, torch.cat(points).cpu().numpy()
 
 
+def _rows_near(family, t: Tensor, over: np.ndarray) -> Tensor:
+    """Indices ``(K,)`` (CPU) of the points whose rows a local step may need: those
+    with feet within :data:`_ROW_REACH` segments of a point ``over (M,)`` the target
+    (all points on a curve of at most :data:`_GLOBAL_COLUMNS` parameters)."""
+    every = torch.arange(t.shape[0])
+    if family.num_params <= _GLOBAL_COLUMNS or not over.any():
+        return every
+    count = family.num_segments
+    segment = family.segment_index(t).cpu().numpy()
+    hot = np.zeros(count, bool)
+    hot[segment[over]] = True
+    spread = np.flatnonzero(hot)[:, None] + np.arange(-_ROW_REACH, _ROW_REACH + 1)
+    spread = spread % count if family.closed else spread[(spread >= 0) & (spread < count)]
+    hot[spread.reshape(-1)] = True
+    return every[torch.as_tensor(hot[segment])]
+
+
 def _regions(a: scipy.sparse.csr_matrix, over: np.ndarray):
     """The independent parts of a step that lowers the rows ``over (R,) bool``.
 
@@ -181,15 +207,22 @@ def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float):
     # shortest, so that the step does not depend on which vertex of a degenerate
     # optimum the solver meets (that choice followed rounding-level changes of the
     # data, and with it the polished curve).
+    # Each row is bounded on the side of its residual only: an active row is at least
+    # half its region's largest, and would have to change sign and grow past z for the
+    # other side to bind, which a trust region's step does not do (and the measurement
+    # after the step would see).  Half the rows, and a third of HiGHS's time.
     zs = scipy.sparse.csr_matrix((np.ones(rows), (np.arange(rows), region)), shape=(rows, count))
-    a_ub = scipy.sparse.vstack([scipy.sparse.hstack([-aa, aa, -zs]),
-                                scipy.sparse.hstack([aa, -aa, -zs])], format="csr")
-    b_ub = np.concatenate([-ea, ea])
+    sign = np.where(ea >= 0, 1.0, -1.0)
+    signed = scipy.sparse.diags(sign) @ aa
+    a_ub = scipy.sparse.hstack([-signed, signed, -zs], format="csr")
+    b_ub = -sign * ea
     sizes = np.bincount(column_region, minlength=count)
     per_column = _STEP_COST / sizes[column_region]
     cost = np.concatenate([per_column, per_column, np.ones(count)])
     bounds = np.array([(0.0, radius)] * (2 * params) + [(0.0, np.inf)] * count)
-    lp = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    # HiGHS's presolve took 40 % of its time on these small, dense programs.
+    lp = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs-ds",
+                 options={"presolve": False})
     if lp.status != 0:
         return None
     step = np.zeros(a.shape[1])
@@ -202,20 +235,30 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
     """Lower the largest distance of ``data (M, d)`` from the curve ``s (P,)`` of
     ``family`` by at most ``steps`` linear programs (see the module's docstring).
 
+    A local step (some regions' columns) is measured where it can change anything:
+    points whose foot lies on a segment that a moved parameter shapes, or on one of the
+    :data:`_NEAR` segments either side, get fresh foot points; every other point keeps
+    its distance, to a segment that did not move, which bounds its new distance from
+    above; and the stray is sampled on the moved segments alone (the others' stray is
+    at most the allowed one already).  The returned distances are measured afresh on
+    every point.
+
     Args:
         family, s: the curve; data: the points.
         steps: the most linear programs to solve.
         target: stop once the largest distance is at or below this.
-        measure: ``measure(s) -> (t, distances)`` (default: the family's foot points).
+        measure: ``measure(s, index=None) -> (t, distances)`` of ``data`` (or of
+            ``data[index]``) (default: the family's foot points).
 
     Returns:
         ``(s, t, distances, accepted)``: the best state found, its foot parameters and
         distances ``(M,)``, and the number of accepted steps (0: ``s`` unchanged).
     """
     if measure is None:
-        def measure(state):
-            t = family.foot_points(state, data)
-            return t, (family.points(state, t) - data).norm(dim=1)
+        def measure(state, index=None):
+            points = data if index is None else data[index]
+            t = family.foot_points(state, points)
+            return t, (family.points(state, t) - points).norm(dim=1)
     t, distances = measure(s)
     accepted = 0
     if steps <= 0:
@@ -232,21 +275,48 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
         pins = (family.points(state, ends_t) - ends_data).norm(dim=1)
         return torch.cat([d_state, pins]).double().cpu().numpy()
 
-    def stray(state, t_state):
+    def stray(state, t_state, only=None):
         return sampled_stray(lambda u: family.points(state, u), family.domain, family.num_segments,
-                             family.closed, data, t_state, _STRAY_SAMPLES, s.dtype, s.device)
+                             family.closed, data, t_state, _STRAY_SAMPLES, s.dtype, s.device, only)
+
+    count_segments = family.num_segments
+    # The parameters each segment depends on (its middle point's Jacobian columns;
+    # padding columns only make the set larger).
+    middles = torch.arange(count_segments, dtype=s.dtype, device=s.device) + 0.5
+    segment_columns = family.jacobian(s, middles).index.cpu().numpy()
+    local_measures = False
 
     def progress(all_d: np.ndarray) -> float:
         # With a target, what is left above it everywhere (regions fixed one by one
         # count while the largest waits for its own); without, the largest.
         return float(np.maximum(all_d - target, 0.0).sum()) if target > 0 else float(all_d.max())
 
+    def moved_segments(step: np.ndarray) -> np.ndarray | None:
+        """``(J,)`` the segments the step shapes, or ``None`` for most of them."""
+        moved = np.isin(segment_columns, np.flatnonzero(step)).any(1)
+        if moved.mean() > _LOCAL_SHARE:
+            return None
+        return np.flatnonzero(moved)
+
     def trial_state(step: np.ndarray):
+        nonlocal local_measures
         trial = s + torch.as_tensor(step, dtype=s.dtype, device=s.device) * scale
         if not family.is_valid(trial):
             return None
-        t_trial, d_trial = measure(trial)
-        return trial, t_trial, d_trial, judged(trial, d_trial)
+        moved = moved_segments(step)
+        if moved is None:
+            t_trial, d_trial = measure(trial)
+            return trial, t_trial, d_trial, judged(trial, d_trial), None
+        near = np.zeros(count_segments, bool)
+        for shift in range(-_NEAR, _NEAR + 1):
+            at = moved + shift
+            near[(at % count_segments) if family.closed else at[(at >= 0) & (at < count_segments)]] = True
+        redo = torch.as_tensor(near, device=t.device)[family.segment_index(t)]
+        index = torch.nonzero(redo).flatten()
+        t_trial, d_trial = t.clone(), distances.clone()
+        t_trial[index], d_trial[index] = measure(trial, index)
+        local_measures = True
+        return trial, t_trial, d_trial, judged(trial, d_trial), torch.as_tensor(moved, device=s.device)
 
     now = judged(s, distances)
     # The curve may stray from the data polyline as far as it did, or as far as the
@@ -263,7 +333,10 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
             # Creeping (on the 10,000-point helix: 0.2 % a step at a trust radius of 1e-4,
             # 33 programs, 7 s, and the tolerance still missed): stop.
             break
-        e, a, scale, point = _rows(family, s, torch.cat([t, ends_t]), torch.cat([data, ends_data]))
+        rows_of = _rows_near(family, t, now[:t.shape[0]] > target)
+        e, a, scale, point = _rows(family, s, torch.cat([t[rows_of], ends_t]),
+                                   torch.cat([data[rows_of], ends_data]))
+        point = torch.cat([rows_of, torch.arange(ends_t.shape[0]) + t.shape[0]]).numpy()[point]
         regions = _regions(a, now[point] > target)
         columns, column_region, touching, row_region, count = regions
         if touching.shape[0] > MINIMAX_POINTS:
@@ -274,7 +347,7 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
         while radius >= _SMALLEST_RADIUS and taken is None:
             step = _program(e, a, regions, radius)
             full = None if step is None else trial_state(step)
-            if full is not None and full[3].max() < now.max() and stray(full[0], full[1]) <= allowed:
+            if full is not None and full[3].max() < now.max() and stray(*full[:2], full[4]) <= allowed:
                 taken = full
                 radius = min(2 * radius, _LARGEST_RADIUS)
                 break
@@ -289,13 +362,16 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
                     part[columns[~keep[column_region]]] = 0.0
                     partial = trial_state(part)
                     if partial is not None and partial[3].max() <= now.max() \
-                            and progress(partial[3]) < progress(now) and stray(partial[0], partial[1]) <= allowed:
+                            and progress(partial[3]) < progress(now) and stray(*partial[:2], partial[4]) <= allowed:
                         taken = partial
                         break
             radius *= 0.25
         if taken is None:
             break
-        s, t, distances, now = taken
+        s, t, distances, now = taken[:4]
         reached.append(progress(now))
         accepted += 1
+    if local_measures and accepted:
+        # The kept distances bound the true ones from above: report them measured.
+        t, distances = measure(s)
     return s, t, distances, accepted
