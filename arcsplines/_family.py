@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from evolution import LocalJacobian, ShapeFamily
+from evolution.family import Window
 from evolution._spatial import candidate_pairs, closest_on_candidates
 
 from . import _geometry as geo
@@ -389,6 +390,46 @@ class ArcSplineFamily(ShapeFamily):
         return chosen
 
     # ----------------------------------------------------------- coarsening
+    def window(self, s: Tensor, first: int, last: int, reach: int) -> Window | None:
+        """The open arc spline of the primary arcs that segments ``first .. last`` touch,
+        ``⌈reach / 3⌉`` more on either side and one held primary beyond each end (the
+        biarcs outside stay as they are, since their primaries do); at an open curve's
+        end, up to its end primary, which is not held.  ``None`` where that holds every
+        primary of a closed curve."""
+        n, q = self.primaries, self.q
+        extra = -(-int(reach) // 3) + 1
+        lo = int(first) // 3 - extra
+        span = (int(last) - int(first)) % self.num_segments if self.closed else int(last) - int(first)
+        hi = int(first) // 3 + (int(first) % 3 + span + 2) // 3 + extra
+        if self.closed:
+            if hi - lo + 1 >= n:
+                return None
+        else:
+            lo, hi = max(lo, 0), min(hi, n - 1)
+            if hi - lo < 2:
+                return None
+        prims = torch.arange(lo, hi + 1) % n
+        blocks = prims[:, None] * (q + 1) + torch.arange(q + 1)
+        params = blocks.reshape(-1)[:-1]                     # no biarc after the last
+        segments = (3 * prims[:, None] + torch.arange(3)).reshape(-1)[:-2]
+        held = torch.zeros(params.shape[0], dtype=torch.bool)
+        held[:q] = self.closed or lo > 0
+        held[-q:] = self.closed or hi < n - 1
+        device = s.device
+        family = ArcSplineFamily(self.frames[prims.to(self.frames.device)], closed=False)
+        return Window(family, s[params.to(device)].clone(), held.to(device), segments.to(device),
+                      params.to(device))
+
+    def with_window(self, s: Tensor, window: Window, part: "ArcSplineFamily", s_part: Tensor):
+        """The part's primary arcs' chart anchors come back with its state (its
+        evolution re-anchored them)."""
+        prims = torch.div(window.segments[::3], 3, rounding_mode="floor").to(self.frames.device)
+        frames = self.frames.clone()
+        frames[prims] = part.frames
+        out = s.clone()
+        out[window.params] = s_part
+        return self.with_frames(frames), out
+
     def _unit_primaries(self) -> list[int]:
         n = self.primaries
         return list(range(n)) if self.closed and n >= 2 else list(range(1, n - 1))

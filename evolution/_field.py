@@ -72,13 +72,15 @@ class GaussNewtonField(nn.Module):
         loss: ``"l2"`` (least squares), ``"huber"`` or ``"tukey"``: each point's rows are
             weighed by the loss's IRLS weight at its current distance
             (:mod:`evolution._robust`), with scale ``loss_scale`` (data units).
+        frozen: optional ``(P,)`` bool, parameters held fixed (ṡ = 0 there exactly): a
+            local evolution moves a window of the curve against the data near it.
     """
 
     def __init__(self, family: ShapeFamily, data: Tensor, *, damping: float = 1e-10,
                  normal_weight: float = 1.0, end_weight: float = 1.0, pin_ends: float = 0.0,
                  regularizers: Sequence[Regularizer] = (), solver: str = "auto",
                  point_weights: Tensor | None = None, exhaustive_search: bool = False,
-                 loss: str = "l2", loss_scale: float | None = None):
+                 loss: str = "l2", loss_scale: float | None = None, frozen: Tensor | None = None):
         super().__init__()
         if data.ndim != 2 or data.shape[1] != family.dim:
             raise ValueError(f"data must have shape (M, {family.dim}), got {tuple(data.shape)}")
@@ -102,6 +104,11 @@ class GaussNewtonField(nn.Module):
         if self.loss != "l2" and not (loss_scale is not None and loss_scale > 0):
             raise ValueError(f"loss {loss!r} needs a positive loss_scale, got {loss_scale}")
         self.loss_scale = None if loss_scale is None else float(loss_scale)
+        if frozen is not None:
+            frozen = torch.as_tensor(frozen, dtype=torch.bool, device=data.device)
+            if frozen.shape != (family.num_params,):
+                raise ValueError(f"frozen must be {family.num_params} booleans, got shape {tuple(frozen.shape)}")
+        self.frozen = frozen
 
     def objective(self, distances: Tensor) -> float:
         """What the field's steps lower: Σ wᵢ ρ(dᵢ) over the data points (ρ(d) = d² for
@@ -117,7 +124,12 @@ class GaussNewtonField(nn.Module):
                         normal_weight=self.normal_weight, end_weight=self.end_weight,
                         pin_ends=self.pin_ends, regularizers=self.regularizers, solver=self.solver,
                         point_weights=self.point_weights, exhaustive_search=self.exhaustive_search,
-                        loss=self.loss, loss_scale=self.loss_scale)
+                        loss=self.loss, loss_scale=self.loss_scale, frozen=self.frozen)
+        if changes.get("family", self.family).num_params != self.family.num_params \
+                and "frozen" not in changes:
+            # Another topology has its own parameters; the same one re-anchored
+            # (``rechart``) keeps the held ones.
+            settings["frozen"] = None
         unknown = set(changes) - set(settings)
         if unknown:
             raise ValueError(f"unknown field settings: {sorted(unknown)}")
@@ -171,9 +183,15 @@ class GaussNewtonField(nn.Module):
         normal_res = residuals - unit * (unit * residuals).sum(1, keepdim=True)
         rows = jac.with_values(root[:, None, None] * normal_jac)
         extra = [reg(family, s) for reg in self.regularizers]
+        scale = family.parameter_scale(s)
+        free = None
+        if self.frozen is not None:
+            # A zero scale takes a parameter out of every row and gives it no velocity.
+            free = ~self.frozen
+            scale = torch.where(free, scale, torch.zeros_like(scale))
         sdot = solve_normal_equations(rows, root[:, None] * normal_res, damping=self.damping,
-                                      scale=family.parameter_scale(s), extra=extra,
-                                      band_order=family.band_order(), method=self.solver)
+                                      scale=scale, extra=extra, band_order=family.band_order(),
+                                      method=self.solver, free=free)
         residuals = residuals[:m]
         velocities = jac.apply(sdot)[:m]
         return FieldEvaluation(sdot, t[:m], residuals, residuals.norm(dim=1), velocities)

@@ -51,6 +51,96 @@ STALLED_GROWTH = 0.1
 COARSEN_REACH = 30.0
 
 
+#: A refinement round or coarsening trial changes a few segments of a long curve; the
+#: family's :meth:`~ShapeFamily.window` then cuts out each changed part with
+#: LOCAL_REACH segments either side, which is evolved alone against the data whose feet
+#: lie on it (its outer parameters held, so that it joins the rest, already within the
+#: tolerance, as before), and the whole curve is measured on every point after.  A round
+#: that added six segments to 1,675 evolved all of them (3 s of an 11 s fit).  Windows
+#: closer than 2 LOCAL_REACH segments are one; a change that would need windows over more
+#: than LOCAL_SHARE of the segments evolves the whole curve.
+LOCAL_REACH = 6
+LOCAL_SHARE = 0.25
+
+
+def _windows(family, s: Tensor, changed: Tensor) -> list | None:
+    """The :class:`~evolution.family.Window` s around the ``changed (S,)`` segments,
+    or ``None`` (not a local change, or a family that has no windows)."""
+    count = family.num_segments
+    index = torch.nonzero(changed).flatten().cpu().tolist()
+    if not index or count * LOCAL_SHARE < 4 * LOCAL_REACH:
+        return None
+    # Runs of changed segments less than 2 LOCAL_REACH apart, cyclically where closed.
+    groups = [[index[0], index[0]]]
+    for j in index[1:]:
+        if j - groups[-1][1] <= 2 * LOCAL_REACH:
+            groups[-1][1] = j
+        else:
+            groups.append([j, j])
+    if family.closed and len(groups) > 1 and index[0] + count - groups[-1][1] <= 2 * LOCAL_REACH:
+        groups[0][0] = groups.pop()[0]
+    windows = []
+    for first, last in groups:
+        window = family.window(s, first, last, LOCAL_REACH)
+        if window is None:
+            return None
+        windows.append(window)
+    if sum(w.family.num_segments for w in windows) > LOCAL_SHARE * count:
+        return None
+    return windows
+
+
+def _evolve_local(field: GaussNewtonField, s: Tensor, t: Tensor, changed: Tensor,
+                  stopping: Stopping, minimax_rounds: int, history: list, options: dict,
+                  minimax_steps: int = 0):
+    """:func:`_evolve_reweighted` of each window around the ``changed (S,)`` segments
+    (:func:`_windows`) against the data whose feet ``t (M,)`` lie on it, then every point
+    measured (a history record with event ``"data"``; the records in between are each
+    window's, on its points, with the whole curve's segment count).  Returns
+    ``(result, evaluations)``, or ``None`` where the change is not local."""
+    family = field.family
+    windows = _windows(family, s, changed)
+    if windows is None:
+        return None
+    observer = options.get("observer")
+    options = {k: v for k, v in options.items() if k != "observer"}
+    segment = family.segment_index(t)
+    state = s.clone()
+    count = family.num_segments
+    nfe, reasons = 0, []
+    first_step = history[-1].step if history else 0
+    for window in windows:
+        index = torch.nonzero(torch.isin(segment, window.segments)).flatten()
+        if index.numel() < 2:
+            continue
+        weights = None if field.point_weights is None else field.point_weights[index]
+        # The pins hold the curve's ends to the first and last data point: a window that
+        # holds an end of the curve keeps them if its data hold that point.
+        m = field.data.shape[0]
+        pinned = not family.closed and (
+            (int(window.segments[0]) == 0 and int(index[0]) == 0)
+            or (int(window.segments[-1]) == count - 1 and int(index[-1]) == m - 1))
+        local = field.replace(family=window.family, data=field.data[index], point_weights=weights,
+                              frozen=window.held, pin_ends=field.pin_ends if pinned else 0.0)
+        begin = len(history)
+        # Each window gets the steps the change had left when its evolution began.
+        budget = dataclasses.replace(stopping, max_steps=stopping.max_steps + history[-1].step - first_step)
+        result, used = _evolve_reweighted(local, window.s, budget, minimax_rounds, history, options,
+                                          minimax_steps)
+        history[begin:] = [dataclasses.replace(r, segments=family.num_segments) for r in history[begin:]]
+        family, state = family.with_window(state, window, result.family, result.s)
+        nfe += used
+        reasons.append(result.reason)
+    t_all, distances = field.measure(state, family)
+    history.append(_record(history[-1].step, history[-1].tau, distances, family, event="data"))
+    if observer is not None:
+        observer(history[-1], family, state)
+    met = stopping.met(family, t_all, distances)
+    failed = [r for r in reasons if r not in ("tolerance", "stable")]
+    reason = "tolerance" if met else (failed[0] if failed else "stable")
+    return EvolutionResult(family, state, t_all, distances, history, met, reason, nfe), nfe
+
+
 def _met(stopping: Stopping, result: EvolutionResult) -> bool:
     return stopping.met(result.family, result.t, result.distances)
 
@@ -91,11 +181,12 @@ def _polish(field, result: EvolutionResult, stopping: Stopping, minimax_steps: i
     if stopping.outlier_distance is None:
         s_new, t, distances, accepted = minimax_polish(
             family, result.s, field.data, minimax_steps, target=stopping.tol,
-            measure=lambda state, index=None: field.measure(state, family, index))
+            measure=lambda state, index=None: field.measure(state, family, index),
+            frozen=field.frozen)
     else:
         inliers = field.data[result.distances <= stopping.outlier_distance]
         s_new, _, _, accepted = minimax_polish(family, result.s, inliers, minimax_steps,
-                                               target=stopping.tol)
+                                               target=stopping.tol, frozen=field.frozen)
         t, distances = field.measure(s_new, family)
     if not (accepted and stopping.met(family, t, distances)):
         return None, accepted
@@ -182,9 +273,12 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
     history: list[StepRecord] = [] if history is None else history
     nfe = 0
     errors_at_refinement: list[float] = []
+    change = None  # after a refinement: the foot points and the segments it split
     while True:
-        result, used = _evolve_reweighted(field, s, stopping, minimax_rounds, history, evolve_options,
-                                          minimax_steps)
+        local = None if change is None else _evolve_local(
+            field, s, *change, stopping, minimax_rounds, history, evolve_options, minimax_steps)
+        result, used = local if local is not None else _evolve_reweighted(
+            field, s, stopping, minimax_rounds, history, evolve_options, minimax_steps)
         nfe += used
         if _met(stopping, result) or not refine or result.reason not in ("stable",):
             break
@@ -209,11 +303,13 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
             # tolerance resolves (noise, a feature), or the evolution is stuck.
             result.reason = "stalled"
             break
+        old_family, old_t = family, result.t
         family, s = family.refine(result.s, chosen)
         field = field.replace(family=family)
         # Refinement leaves the curve, and so every data point's distance, unchanged.
         history.append(_record(history[-1].step, history[-1].tau, result.distances, family,
                                event="refine"))
+        change = _split_segments(field, s, old_family, old_t, chosen)
         if observer is not None:
             observer(history[-1], family, s)
     if coarsen and _met(stopping, result):
@@ -223,6 +319,22 @@ def fit(field: GaussNewtonField, s: Tensor, *, stopping: Stopping, refine: bool 
     result.history = history
     result.nfe = nfe
     return result
+
+
+def _split_segments(field: GaussNewtonField, s: Tensor, old_family, old_t: Tensor,
+                    chosen: list[int]):
+    """After a refinement that leaves the curve as it was: the data's foot points on the
+    new family and ``(S,)`` bool, the new segments that hold the feet of the points that
+    were on the ``chosen`` old segments (the relabelled rest holds the same curve);
+    ``None`` for a curve too short for a local evolution to pay."""
+    family = field.family
+    if family.num_segments * LOCAL_SHARE < 4 * LOCAL_REACH:
+        return None
+    t, _ = field.measure(s)
+    split = torch.isin(old_family.segment_index(old_t), torch.tensor(chosen, device=old_t.device))
+    changed = torch.zeros(family.num_segments, dtype=torch.bool, device=t.device)
+    changed[family.segment_index(t[split])] = True
+    return t, changed
 
 
 def _neighbours(i: int, j: int, count: int, closed: bool) -> bool:
@@ -299,8 +411,12 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
             marker = _record(history[-1].step, history[-1].tau, start, new_family, event="coarsen")
             trial_history = history + [marker]
             budget = dataclasses.replace(stopping, max_steps=trial_history[-1].step + trial_steps)
-            trial, used = _evolve_reweighted(trial_field, new_s, budget, minimax_rounds,
-                                             trial_history, options, minimax_steps)
+            changed = torch.zeros(new_family.num_segments, dtype=torch.bool, device=t.device)
+            changed[[j for segs in replaced for j in segs]] = True
+            local = _evolve_local(trial_field, new_s, t, changed, budget, minimax_rounds,
+                                  trial_history, options, minimax_steps)
+            trial, used = local if local is not None else _evolve_reweighted(
+                trial_field, new_s, budget, minimax_rounds, trial_history, options, minimax_steps)
             nfe += used
         lost = _lost(stopping, result, trial)
         if _met(stopping, trial) and not bool(lost.any()):

@@ -154,12 +154,13 @@ def _rows_near(family, t: Tensor, over: np.ndarray) -> Tensor:
     return every[torch.as_tensor(hot[segment])]
 
 
-def _regions(a: scipy.sparse.csr_matrix, over: np.ndarray):
+def _regions(a: scipy.sparse.csr_matrix, over: np.ndarray, held: np.ndarray | None = None):
     """The independent parts of a step that lowers the rows ``over (R,) bool``.
 
     The free columns are those of the rows over, grown twice through the rows they
     share (a couple of segments on either side), or all of a curve of at most
-    :data:`_GLOBAL_COLUMNS` parameters; columns that rows join form one region.
+    :data:`_GLOBAL_COLUMNS` parameters, less the ``held (P,)`` ones; columns that rows
+    join form one region.
     Returns ``(columns (F,), column_region (F,), rows (T,), row_region (T,))``: the free
     columns, the rows that touch them, and the region of each."""
     pattern = a.copy()
@@ -173,6 +174,8 @@ def _regions(a: scipy.sparse.csr_matrix, over: np.ndarray):
     for _ in range(_GROW):
         touching = (pattern @ free) > 0
         free[pattern[touching].indices] = True
+    if held is not None:
+        free &= ~held
     touching = np.flatnonzero((pattern @ free) > 0)
     columns = np.flatnonzero(free)
     sub = pattern[touching][:, columns]
@@ -231,7 +234,7 @@ def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float):
 
 
 def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float = 0.0,
-                   measure=None):
+                   measure=None, frozen: Tensor | None = None):
     """Lower the largest distance of ``data (M, d)`` from the curve ``s (P,)`` of
     ``family`` by at most ``steps`` linear programs (see the module's docstring).
 
@@ -249,6 +252,7 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
         target: stop once the largest distance is at or below this.
         measure: ``measure(s, index=None) -> (t, distances)`` of ``data`` (or of
             ``data[index]``) (default: the family's foot points).
+        frozen: optional ``(P,)`` bool, parameters the steps leave as they are.
 
     Returns:
         ``(s, t, distances, accepted)``: the best state found, its foot parameters and
@@ -285,6 +289,7 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
     middles = torch.arange(count_segments, dtype=s.dtype, device=s.device) + 0.5
     segment_columns = family.jacobian(s, middles).index.cpu().numpy()
     local_measures = False
+    held = None if frozen is None else frozen.cpu().numpy()
 
     def progress(all_d: np.ndarray) -> float:
         # With a target, what is left above it everywhere (regions fixed one by one
@@ -337,9 +342,9 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
         e, a, scale, point = _rows(family, s, torch.cat([t[rows_of], ends_t]),
                                    torch.cat([data[rows_of], ends_data]))
         point = torch.cat([rows_of, torch.arange(ends_t.shape[0]) + t.shape[0]]).numpy()[point]
-        regions = _regions(a, now[point] > target)
+        regions = _regions(a, now[point] > target, held)
         columns, column_region, touching, row_region, count = regions
-        if touching.shape[0] > MINIMAX_POINTS:
+        if columns.shape[0] == 0 or touching.shape[0] > MINIMAX_POINTS:
             break
         before = np.zeros(count)
         np.maximum.at(before, row_region, now[point[touching]])

@@ -98,11 +98,13 @@ def _assemble_banded(rows: LocalJacobian, rhs: Tensor, position: Tensor):
     return ab.view(width + 1, p), g, width
 
 
-def _solve_dense(h: Tensor, g: Tensor, damping: float) -> Tensor:
+def _solve_dense(h: Tensor, g: Tensor, damping: float, free: Tensor | None = None) -> Tensor:
     """``(H + λμI)⁻¹ g`` by Cholesky; without damping the minimum-norm solution
-    (pseudo-inverse), so that an undamped step is exactly the Gauss–Newton step."""
+    (pseudo-inverse), so that an undamped step is exactly the Gauss–Newton step.  μ is
+    the mean diagonal over the ``free (P,)`` parameters (default: all)."""
     if damping > 0:
-        mu = h.diagonal().mean().clamp(min=torch.finfo(h.dtype).tiny)
+        diagonal = h.diagonal() if free is None else h.diagonal()[free]
+        mu = diagonal.mean().clamp(min=torch.finfo(h.dtype).tiny)
         chol, info = torch.linalg.cholesky_ex(h + damping * mu * torch.eye(h.shape[0], dtype=h.dtype, device=h.device))
         if int(info) == 0:
             return torch.cholesky_solve(g[:, None], chol)[:, 0]
@@ -114,7 +116,8 @@ def _solve_dense(h: Tensor, g: Tensor, damping: float) -> Tensor:
 
 def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
                            scale: Tensor, extra: Sequence[tuple[Tensor, Tensor, float]] = (),
-                           band_order: Tensor | None = None, method: str = "auto") -> Tensor:
+                           band_order: Tensor | None = None, method: str = "auto",
+                           free: Tensor | None = None) -> Tensor:
     """Solve the damped least-squares problem above for ṡ.
 
     Args:
@@ -128,6 +131,8 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
         band_order: a permutation ``(P,)`` in which the normal matrix is banded, or None.
         method: ``"dense"``, ``"banded"`` or ``"auto"`` (banded when an order is known,
             the problem is large and no dense rows are present).
+        free: optional ``(P,)`` bool: the damping's μ is the mean over these parameters'
+            diagonal (held parameters, scale 0, have none).
 
     Returns:
         ṡ: ``(P,)``.
@@ -145,7 +150,8 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
         position = torch.empty_like(band_order)
         position[band_order] = torch.arange(p, device=band_order.device)
         ab, g, width = _assemble_banded(scaled, rhs, position)
-        mu = ab[width].mean().clamp(min=torch.finfo(ab.dtype).tiny)
+        diagonal = ab[width] if free is None else ab[width][position[free]]
+        mu = diagonal.mean().clamp(min=torch.finfo(ab.dtype).tiny)
         ab[width] += max(damping, MIN_DAMPING) * mu
         try:
             z = scipy.linalg.solveh_banded(ab.detach().cpu().numpy(), g.detach().cpu().numpy(),
@@ -159,4 +165,4 @@ def solve_normal_equations(rows: LocalJacobian, rhs: Tensor, *, damping: float,
         cs = c * scale
         h = h + weight * cs.T @ cs
         g = g + weight * cs.T @ rhs_c
-    return scale * _solve_dense(h, g, damping)
+    return scale * _solve_dense(h, g, damping, free)

@@ -12,7 +12,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._segment import Runs, segment_runs
+import numpy as np
+
+from ._segment import Runs, _circle_fits, _model_deviations, _windows, segment_runs
 
 __all__ = ["THIN_POINTS", "RUN_POINTS", "thinned_runs", "locate_corners"]
 
@@ -53,8 +55,13 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
         runs = segment_runs(data[index], tol, closed=closed, corner_angle=corner_angle)
         median = float((runs.stop - runs.start).to(torch.float64).median())
         # Short runs are noise when twice the points give runs no longer in points;
-        # a subsample too coarse for the shape looks the same at first.
-        noise_limited = runs.noisy and before is not None and median <= 1.25 * before
+        # a subsample too coarse for the shape looks the same at first.  Runs of two
+        # points say nothing either way (any chord is one): the data between them tell
+        # whether the subsample is too coarse to show an arc (a helix of 1,200 turns at
+        # 8 points a turn: its 10,000 two-point runs stopped the search, and the fit
+        # started on 10,000 segments where the data need 5,000) or the data are noise.
+        noise_limited = runs.noisy and before is not None and median <= 1.25 * before and (
+            median > 2 or not _smooth_between(data, index, tol))
         if stride == 1 or median >= RUN_POINTS or noise_limited:
             return index, runs
         # Runs hold about `median` points at this stride: the stride that gives them
@@ -62,6 +69,24 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
         # short, then shows itself in one more try without going to every point).
         wanted = int(stride * median / RUN_POINTS)
         before, stride = median, max(1, min(stride // 2, max(stride // 4, wanted)))
+
+
+def _smooth_between(data: Tensor, index: Tensor, tol: float, samples: int = 64) -> bool:
+    """Whether the data ``(M, d)`` between the subsample points ``data[index]`` follow
+    the circles through consecutive subsample triples: for at most ``samples`` triples
+    spread along the data, the median of the largest distance of the points from the
+    first to the third of a triple to its circle is at most twice ``tol``."""
+    k = int(index.shape[0])
+    if k < 3:
+        return True
+    picks = np.unique(np.linspace(0, k - 3, min(samples, k - 2)).round().astype(np.int64))
+    at = index.cpu().numpy()
+    flat = data.detach().cpu().numpy().astype(np.float64)
+    triples = flat[at[picks[:, None] + np.arange(3)]]
+    centre, radius, normal, _, direction = _circle_fits(triples, np.ones(triples.shape[:2], bool))
+    between, mask = _windows(flat, at[picks], at[picks + 2])
+    deviation = np.where(mask, _model_deviations(between, centre, radius, normal, direction), 0.0)
+    return float(np.median(deviation.max(1))) <= 2 * tol
 
 
 def locate_corners(data: Tensor, index: Tensor, corners: Tensor, closed: bool) -> list[int]:

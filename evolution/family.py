@@ -19,7 +19,7 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["LocalJacobian", "SegmentStats", "ShapeFamily"]
+__all__ = ["LocalJacobian", "SegmentStats", "ShapeFamily", "Window"]
 
 #: Relative distance in parameter from a curve end within which a foot point is the end.
 END_SLACK = 1e-10
@@ -181,6 +181,24 @@ class ShapeFamily(abc.ABC):
         order = torch.argsort(stats.error_sum, descending=True)
         return [int(j) for j in order if bool(violating[j])]
 
+    def window(self, s: Tensor, first: int, last: int, reach: int) -> "Window | None":
+        """A short open curve that is the part of ``(self, s)`` from segment ``first``
+        to ``last`` (cyclic for closed curves: ``last < first`` wraps) and about
+        ``reach`` segments on either side, whose outermost parameters are held so that
+        it joins the rest unchanged, for evolving that part alone.  Default ``None``:
+        the family is not local (a change anywhere moves much of the curve)."""
+        return None
+
+    def with_window(self, s: Tensor, window: "Window", part: "ShapeFamily",
+                    s_part: Tensor) -> tuple["ShapeFamily", Tensor]:
+        """The whole curve with the part that ``window`` cut out replaced by ``(part,
+        s_part)``, an evolved state of the window's family (re-anchored by
+        :meth:`rechart` on the way, it may be another family of the same topology).
+        Returns ``(family, s)``.  Default: ``s[window.params] = s_part``."""
+        s = s.clone()
+        s[window.params] = s_part
+        return self, s
+
     def coarsening_units(self) -> list[list[int]]:
         """The removable units of the curve (for arc splines, the interior primary arcs;
         for PH splines, the interior knots), in order along the curve: for each, the
@@ -194,6 +212,25 @@ class ShapeFamily(abc.ABC):
         the curve; the engine re-evolves and keeps the result only if it still meets
         the tolerance."""
         raise NotImplementedError(f"{type(self).__name__} cannot be coarsened")
+
+
+@dataclass(frozen=True)
+class Window:
+    """A part of a curve as a curve of its own (:meth:`ShapeFamily.window`).
+
+    Attributes:
+        family, s: the part, an open curve of ``S'`` segments and ``P'`` parameters.
+        held: ``(P',)`` bool, the parameters that must stay (they shape the rest).
+        segments: ``(S',)`` long, the whole curve's segment of each of the part's.
+        params: ``(P',)`` long, the whole curve's parameter of each of the part's:
+            ``s_whole[params] = s_part`` puts an evolved part back.
+    """
+
+    family: "ShapeFamily"
+    s: Tensor
+    held: Tensor
+    segments: Tensor
+    params: Tensor
 
 
 @dataclass(frozen=True)

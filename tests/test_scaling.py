@@ -202,3 +202,90 @@ def test_runs_searched_in_step_are_those_of_a_search_one_at_a_time(case, block_r
         runs.append((start, longest(start)))
         start = runs[-1][1]
     assert _greedy(data, tol) == runs
+
+
+# ------------------------------------------------------------- local evolutions
+def _long_helix_fit():
+    from experiments.bench_scaling import _helix_case
+    data, tol = _helix_case("segments", 1000)  # 169 segments
+    result = arcsplines.fit(data, tol=tol, warn=False)
+    return data, tol, result.curve.family, result.curve.s.detach()
+
+
+def _samples(segments: torch.Tensor, per: int = 9) -> torch.Tensor:
+    u = torch.linspace(0, 1, per, dtype=F64)
+    return (segments.to(F64)[:, None] + u).reshape(-1)
+
+
+@pytest.mark.parametrize("where", ["middle", "start", "end"])
+def test_a_window_is_the_curve_on_its_segments_and_puts_back_exactly(where):
+    data, tol, family, s = _long_helix_fit()
+    count = family.num_segments
+    first = {"middle": 80, "start": 2, "end": count - 4}[where]
+    window = family.window(s, first, first + 2, 6)
+    part = window.family
+    assert not part.closed and part.num_segments == window.segments.shape[0]
+    # The part is the whole curve on its segments (dense samples, both parametrisations).
+    here = part.points(window.s, _samples(torch.arange(part.num_segments)))
+    there = family.points(s, _samples(window.segments))
+    torch.testing.assert_close(here, there, atol=1e-12 * 40, rtol=0)
+    # Its outer primary arcs are held, except at the curve's own ends.
+    q = family.q
+    assert bool(window.held[:q].all()) == (where != "start")
+    assert bool(window.held[-q:].all()) == (where != "end")
+    assert int(window.held.sum()) == q * (2 - (where != "middle"))
+    # Moving the free parameters changes the curve on the window's segments alone.
+    moved = window.s.clone()
+    moved[~window.held] += 1e-3 * torch.randn(int((~window.held).sum()), generator=torch.Generator().manual_seed(0), dtype=F64)
+    new_family, new_s = family.with_window(s, window, part, moved)
+    outside = torch.ones(count, dtype=torch.bool)
+    outside[window.segments] = False
+    t_out = _samples(torch.nonzero(outside).flatten())
+    assert torch.equal(new_family.points(new_s, t_out), family.points(s, t_out))
+    torch.testing.assert_close(new_family.points(new_s, _samples(window.segments)),
+                               part.points(moved, _samples(torch.arange(part.num_segments))),
+                               atol=1e-12 * 40, rtol=0)
+
+
+def test_held_parameters_get_no_velocity():
+    data, tol, family, s = _long_helix_fit()
+    held = torch.zeros(family.num_params, dtype=torch.bool)
+    held[::3] = True
+    field = evolution.GaussNewtonField(family, data, damping=1e-6, frozen=held)
+    free = evolution.GaussNewtonField(family, data, damping=1e-6)
+    moved = s + 1e-3 * torch.randn(s.shape, generator=torch.Generator().manual_seed(1), dtype=F64)
+    sdot = field.evaluate(moved).sdot
+    assert bool((sdot[held] == 0).all()) and bool((sdot[~held] != 0).any())
+    assert not torch.allclose(sdot, free.evaluate(moved).sdot)
+    with pytest.raises(ValueError, match="frozen"):
+        evolution.GaussNewtonField(family, data, frozen=held[:-1])
+
+
+def test_a_local_refinement_evolves_its_windows_and_holds_the_rest():
+    from evolution import Stopping
+    from evolution._fit import _evolve_local, _record
+
+    data, tol, family, s = _long_helix_fit()
+    count = family.num_segments
+    field = evolution.GaussNewtonField(family, data, damping=1e-6, pin_ends=1.0)
+    # Bend the curve in one place, as a refinement's change that the rest does not see.
+    t, distances = field.measure(s)
+    changed = torch.zeros(count, dtype=torch.bool)
+    changed[[60, 61]] = True
+    bent = s.clone()
+    bent[20 * (family.q + 1) + 1] += 0.5 * tol  # primary 20 (segment 60): its chord midpoint
+    assert float(field.measure(bent)[1].max()) > tol
+    history = [_record(0, 0.0, distances, family, event="start")]
+    stopping = Stopping(tol, max_steps=30)
+    result, used = _evolve_local(field.replace(), bent, t, changed, stopping, 0, history, {})
+    assert used > 0 and history[-1].event == "data"
+    assert all(r.segments == count for r in history)
+    # Reported errors are those of every point on the final curve.
+    t_all, d_all = field.replace(family=result.family).measure(result.s)
+    assert torch.equal(result.distances, d_all)
+    assert result.converged == bool(d_all.max() <= tol) and result.converged
+    # Segments away from the windows are exactly where they were.
+    far = torch.ones(count, dtype=torch.bool)
+    far[40:85] = False  # the window around 60 reaches segments 51-72
+    t_far = _samples(torch.nonzero(far).flatten())
+    assert torch.equal(result.family.points(result.s, t_far), family.points(bent, t_far))
