@@ -137,6 +137,15 @@ def _rows(family, s: Tensor, t: Tensor, data: Tensor):
     return e.double().cpu().numpy(), a, scale, torch.cat(points).cpu().numpy()
 
 
+def _near_segments(segments: np.ndarray, reach: int, count: int, closed: bool) -> np.ndarray:
+    """``(count,)`` bool: the segments within ``reach`` of any of ``segments (K,)``
+    (cyclically where ``closed``)."""
+    near = np.zeros(count, bool)
+    at = (np.asarray(segments)[:, None] + np.arange(-reach, reach + 1)).reshape(-1)
+    near[at % count if closed else at[(at >= 0) & (at < count)]] = True
+    return near
+
+
 def _rows_near(family, t: Tensor, over: np.ndarray) -> Tensor:
     """Indices ``(K,)`` (CPU) of the points whose rows a local step may need: those
     with feet within :data:`_ROW_REACH` segments of a point ``over (M,)`` the target
@@ -144,13 +153,8 @@ def _rows_near(family, t: Tensor, over: np.ndarray) -> Tensor:
     every = torch.arange(t.shape[0])
     if family.num_params <= _GLOBAL_COLUMNS or not over.any():
         return every
-    count = family.num_segments
     segment = family.segment_index(t).cpu().numpy()
-    hot = np.zeros(count, bool)
-    hot[segment[over]] = True
-    spread = np.flatnonzero(hot)[:, None] + np.arange(-_ROW_REACH, _ROW_REACH + 1)
-    spread = spread % count if family.closed else spread[(spread >= 0) & (spread < count)]
-    hot[spread.reshape(-1)] = True
+    hot = _near_segments(np.unique(segment[over]), _ROW_REACH, family.num_segments, family.closed)
     return every[torch.as_tensor(hot[segment])]
 
 
@@ -312,10 +316,7 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
         if moved is None:
             t_trial, d_trial = measure(trial)
             return trial, t_trial, d_trial, judged(trial, d_trial), None
-        near = np.zeros(count_segments, bool)
-        for shift in range(-_NEAR, _NEAR + 1):
-            at = moved + shift
-            near[(at % count_segments) if family.closed else at[(at >= 0) & (at < count_segments)]] = True
+        near = _near_segments(moved, _NEAR, count_segments, family.closed)
         redo = torch.as_tensor(near, device=t.device)[family.segment_index(t)]
         index = torch.nonzero(redo).flatten()
         t_trial, d_trial = t.clone(), distances.clone()
