@@ -12,7 +12,7 @@ from torch import Tensor
 from ._evolve import EvolutionResult, StepRecord, Stopping, _record, _stable, evolve
 from ._field import GaussNewtonField
 from ._minimax import minimax_polish
-from .family import SegmentStats
+from .family import SegmentStats, ShapeFamily
 
 __all__ = ["REFINEMENTS", "continue_on", "fit"]
 
@@ -63,12 +63,18 @@ LOCAL_REACH = 6
 LOCAL_SHARE = 0.25
 
 
+def _windows_pay(family) -> bool:
+    """Whether the family has windows and the curve is long enough for them to pay."""
+    return type(family).window is not ShapeFamily.window and \
+        family.num_segments * LOCAL_SHARE >= 4 * LOCAL_REACH
+
+
 def _windows(family, s: Tensor, changed: Tensor) -> list | None:
     """The :class:`~evolution.family.Window` s around the ``changed (S,)`` segments,
     or ``None`` (not a local change, or a family that has no windows)."""
     count = family.num_segments
     index = torch.nonzero(changed).flatten().cpu().tolist()
-    if not index or count * LOCAL_SHARE < 4 * LOCAL_REACH:
+    if not index or not _windows_pay(family):
         return None
     # Runs of changed segments less than 2 LOCAL_REACH apart, cyclically where closed.
     groups = [[index[0], index[0]]]
@@ -328,8 +334,8 @@ def _split_segments(field: GaussNewtonField, s: Tensor, old_family, old_t: Tenso
     were on the ``chosen`` old segments (the relabelled rest holds the same curve);
     ``None`` for a curve too short for a local evolution to pay."""
     family = field.family
-    if family.num_segments * LOCAL_SHARE < 4 * LOCAL_REACH:
-        return None
+    if not _windows_pay(family):
+        return None  # and no foot-point pass spent on it (PH splines have no windows)
     t, _ = field.measure(s)
     split = torch.isin(old_family.segment_index(old_t), torch.tensor(chosen, device=old_t.device))
     changed = torch.zeros(family.num_segments, dtype=torch.bool, device=t.device)

@@ -290,8 +290,10 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
     count_segments = family.num_segments
     # The parameters each segment depends on (its middle point's Jacobian columns;
     # padding columns only make the set larger).
-    middles = torch.arange(count_segments, dtype=s.dtype, device=s.device) + 0.5
-    segment_columns = family.jacobian(s, middles).index.cpu().numpy()
+    segment_columns = None
+    if family.num_params > _GLOBAL_COLUMNS:  # smaller curves move all their parameters
+        middles = torch.arange(count_segments, dtype=s.dtype, device=s.device) + 0.5
+        segment_columns = family.jacobian(s, middles).index.cpu().numpy()
     local_measures = False
     held = None if frozen is None else frozen.cpu().numpy()
 
@@ -302,6 +304,8 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
 
     def moved_segments(step: np.ndarray) -> np.ndarray | None:
         """``(J,)`` the segments the step shapes, or ``None`` for most of them."""
+        if segment_columns is None:
+            return None
         moved = np.isin(segment_columns, np.flatnonzero(step)).any(1)
         if moved.mean() > _LOCAL_SHARE:
             return None
