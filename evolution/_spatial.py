@@ -4,9 +4,10 @@ A point's closest segment is among those whose bounding box lies no farther than
 point of the curve already does.  Testing every (point, segment) pair costs M · S; a
 uniform grid of cells about the size of a typical segment finds the same pairs in time
 linear in M + S, since a point near the curve meets a few cells and each cell a few
-segments.  The rare point far from every segment (an outlier, a curve that has not yet
-reached its data) and the rare segment much larger than the cells (one long arc among
-short ones) are tested against everything, so the result is exact whatever the data.
+segments.  Segments much larger than the cells (long arcs among short ones) go to
+coarser grids, each a few times coarser than the last; the rare point far from every
+segment (an outlier, a curve that has not yet reached its data) is tested against
+every segment of a grid, so the result is exact whatever the data.
 """
 
 from __future__ import annotations
@@ -180,15 +181,34 @@ def candidate_pairs(points: Tensor, probes: Tensor, probe_owner: Tensor, lo: Ten
     else:
         upper, nearest = _upper_bounds(points, probes, _grid_for(points, lo, hi))
     upper = upper * slack
-    if few:
-        # Few pairs: testing them all is faster than building a grid.
-        every = torch.arange(lo.shape[0], device=lo.device)
-        point, seg = _exhaustive(points, upper, torch.arange(m, device=points.device), every, lo, hi)
-        return torch.cat([torch.arange(m, device=points.device), point]), torch.cat([probe_owner[nearest], seg])
-    grid = _grid_for(points, lo, hi, upper)
     parts_p, parts_s = [torch.arange(m, device=points.device)], [probe_owner[nearest]]
+    # Boxes much larger than the cells (long arcs among short ones) go to a grid of cells
+    # the median size of the boxes left, and so on: each level holds at least half the
+    # boxes left, so that no box meets every point.  Few pairs: testing them all is
+    # faster than building a grid.
+    boxes = torch.arange(lo.shape[0], device=lo.device)
+    while boxes.numel():
+        if m * boxes.numel() <= _FEW_PAIRS:
+            point, seg = _exhaustive(points, upper, torch.arange(m, device=points.device), boxes, lo, hi)
+            parts_p.append(point)
+            parts_s.append(seg)
+            break
+        grid = _grid_for(points, lo[boxes], hi[boxes], upper)
+        point, seg, boxes = _grid_level(points, upper, lo, hi, boxes, grid)
+        parts_p += point
+        parts_s += seg
+    return torch.cat(parts_p), torch.cat(parts_s)
 
-    box_lo, box_hi = grid.cell(lo), grid.cell(hi)
+
+def _grid_level(points, upper, lo, hi, boxes, grid: _Grid):
+    """The pairs of every point with the ``boxes`` (indices into ``lo, hi``) that meet
+    at most :data:`_MAX_CELLS_PER_AXIS` cells of ``grid`` per axis, found through the
+    grid (points whose query meets more are tested against those boxes one by one).
+
+    Returns ``(points [..], boxes [..], big)``: lists of index tensors of the pairs, and
+    the boxes left for a coarser grid."""
+    parts_p, parts_s = [], []
+    box_lo, box_hi = grid.cell(lo[boxes]), grid.cell(hi[boxes])
     big = ((box_hi - box_lo + 1) > _MAX_CELLS_PER_AXIS).any(-1)
     small = torch.nonzero(~big).flatten()
     owner, cells = grid.expand(box_lo[small], box_hi[small])
@@ -214,24 +234,21 @@ def candidate_pairs(points: Tensor, probes: Tensor, probe_owner: Tensor, lo: Ten
         pair_q = owner.repeat_interleave(n)
         pair_cell = cells.repeat_interleave(n, dim=0)
         rank = torch.arange(pair_q.shape[0], device=points.device) - (torch.cumsum(n, 0) - n).repeat_interleave(n)
-        seg = entry_seg[starts[at].repeat_interleave(n) + rank]
+        entry = entry_seg[starts[at].repeat_interleave(n) + rank]
         # A pair meets in several cells when both boxes span them; keep it once, in the
         # cell at the low corner of the two boxes' common cells.
-        once = (pair_cell == torch.maximum(q_lo[pair_q], box_lo[seg])).all(-1)
-        pair_q, seg = pair_q[once], seg[once]
-        point = idx[pair_q]
+        once = (pair_cell == torch.maximum(q_lo[pair_q], box_lo[entry])).all(-1)
+        pair_q, entry = pair_q[once], entry[once]
+        point, seg = idx[pair_q], boxes[entry]
         keep = _box_distance(points[point], lo[seg], hi[seg]) <= upper[point]
         parts_p.append(point[keep])
         parts_s.append(seg[keep])
-
-    # The exhaustive rest: far points against every segment, big segments against every
-    # point that is not far (those already met every segment).
-    for rows, columns in ((torch.nonzero(far).flatten(), torch.arange(lo.shape[0], device=lo.device)),
-                          (near, torch.nonzero(big).flatten())):
-        point, seg = _exhaustive(points, upper, rows, columns, lo, hi)
-        parts_p.append(point)
-        parts_s.append(seg)
-    return torch.cat(parts_p), torch.cat(parts_s)
+    # Points far from every box (an outlier, a curve that has not reached its data) are
+    # tested against each of this level's boxes.
+    point, seg = _exhaustive(points, upper, torch.nonzero(far).flatten(), boxes[small], lo, hi)
+    parts_p.append(point)
+    parts_s.append(seg)
+    return parts_p, parts_s, boxes[big]
 
 
 def _exhaustive(points, upper, rows, columns, lo, hi) -> tuple[Tensor, Tensor]:

@@ -25,7 +25,7 @@ def _brute_pairs(points, probes, lo, hi):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("case", ["plain", "big boxes", "far points"])
+@pytest.mark.parametrize("case", ["plain", "big boxes", "far points", "boxes of every size"])
 def test_grid_search_finds_every_pair_that_testing_all_finds(dim, case):
     g = torch.Generator().manual_seed(dim)
     s = 300
@@ -36,6 +36,9 @@ def test_grid_search_finds_every_pair_that_testing_all_finds(dim, case):
     if case == "big boxes":
         lo[5] -= 5
         hi[7] += 5
+    if case == "boxes of every size":  # coarser and coarser grids, sizes over four decades
+        grow = 10 ** (4 * torch.rand(s, 1, generator=g, dtype=F64) - 2) * (torch.rand(s, 1, generator=g) < 0.3)
+        lo, hi = lo - grow, hi + grow
     points = curve[torch.randint(0, s, (2000,), generator=g)] + 0.05 * torch.randn(2000, dim, generator=g, dtype=F64)
     if case == "far points":
         points[:10] += 30
