@@ -57,9 +57,11 @@ def _local_products(rows: LocalJacobian, rhs: Tensor):
         if rows.group is None:
             yield rows.index[lo:lo + _CHUNK], hl, gl
         else:
-            group = rows.group[lo:lo + _CHUNK]
-            count = rows.group_index.shape[0]
-            yield (rows.group_index,
+            # Only the chunk's own groups: all of them in every chunk made the assembly
+            # cost chunks × groups (1.6 s of a 4 s evaluation at 100,000 points).
+            present, group = torch.unique(rows.group[lo:lo + _CHUNK], return_inverse=True)
+            count = present.shape[0]
+            yield (rows.group_index[present],
                    hl.new_zeros(count, *hl.shape[1:]).index_add_(0, group, hl),
                    gl.new_zeros(count, gl.shape[1]).index_add_(0, group, gl))
 

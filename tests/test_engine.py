@@ -51,6 +51,25 @@ def test_solver_reproduces_lstsq_with_regulariser_rows():
     torch.testing.assert_close(got, torch.linalg.lstsq(a, r).solution, rtol=1e-7, atol=1e-9)
 
 
+@pytest.mark.parametrize("solver", ["banded", "dense"])
+def test_grouped_rows_assembled_in_chunks_reproduce_lstsq(monkeypatch, solver):
+    """Rows summed per group chunk by chunk, groups met in several chunks and in any
+    order (data whose feet wander back and forth along the curve)."""
+    import evolution._normal as normal
+    monkeypatch.setattr(normal, "_CHUNK", 7)
+    g = torch.Generator().manual_seed(3)
+    m, d, p, groups = 60, 3, 12, 5
+    group_index = torch.stack([torch.arange(2 * k, 2 * k + 4) for k in range(groups)])  # a band
+    group = torch.randint(0, groups, (m,), generator=g)
+    rows = LocalJacobian(torch.randn(m, d, 4, generator=g, dtype=F64), group_index[group], p,
+                         group=group, group_index=group_index)
+    rhs = torch.randn(m, d, generator=g, dtype=F64)
+    got = solve_normal_equations(rows, rhs, damping=0.0, scale=torch.ones(p, dtype=F64), method=solver,
+                                 band_order=torch.arange(p))
+    want = torch.linalg.lstsq(rows.dense().reshape(m * d, p), rhs.reshape(-1)).solution
+    torch.testing.assert_close(got, want, rtol=1e-7, atol=1e-9)
+
+
 def test_damping_is_unit_free():
     """Scaling the data scales the velocity of every length parameter alike."""
     data = _wavy(120, False)
