@@ -408,6 +408,15 @@ def _longest_runs(seq: np.ndarray, starts: np.ndarray, tol: float, typical: int 
     return np.array(end, dtype=np.int64)
 
 
+def typical_run(seq: np.ndarray, tol: float, probes: int = 16) -> int:
+    """The median number of points, less one, of the longest runs of ``seq (M, d)``
+    (float64) that one arc or line holds within ``tol``, from ``probes`` starts spread
+    along the data."""
+    last = seq.shape[0] - 1
+    starts = np.unique(np.linspace(0, max(last - 1, 0), probes).astype(np.int64))
+    return int(np.median(_longest_runs(seq, starts, tol) - starts))
+
+
 def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
     """Maximal runs from the first point on: each the longest from where the last ended.
 
@@ -420,8 +429,7 @@ def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
     stays where the two runs span what two runs of the search would.  (One short run
     there instead, with blocks of 32 runs, cost the 3,000-point helix 81 segments.)"""
     last = seq.shape[0] - 1
-    probes = np.unique(np.linspace(0, last - 1, 16).astype(np.int64))
-    typical = int(np.median(_longest_runs(seq, probes, tol) - probes))
+    typical = typical_run(seq, tol)
     size = max(256, _BLOCK_RUNS * typical)
     firsts = np.arange(0, last, size)
     ends = np.append(firsts[1:], last)
@@ -458,13 +466,17 @@ def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
 
 
 def _angle(a: Tensor, b: Tensor) -> float:
-    return float(torch.atan2(_sin(a, b), (a * b).sum().clamp(-1, 1)))
+    """The angle between unit vectors ``a, b (d,)``."""
+    return float(_angles(a[None], b[None])[0])
 
 
-def _sin(a: Tensor, b: Tensor) -> Tensor:
-    if a.shape[0] == 2:
-        return (a[0] * b[1] - a[1] * b[0]).abs()
-    return torch.linalg.cross(a, b).norm()
+def _angles(a: Tensor, b: Tensor) -> Tensor:
+    """The angles ``(R,)`` between unit vectors ``a, b (R, d)``, row by row."""
+    if a.shape[1] == 2:
+        sin = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).abs()
+    else:
+        sin = torch.linalg.cross(a, b, dim=1).norm(dim=1)
+    return torch.atan2(sin, (a * b).sum(1).clamp(-1, 1))
 
 
 def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
@@ -496,17 +508,22 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
     if closed and len(spans) > 1:
         # Start again at the joint with the largest tangent jump, so that no run is cut
         # only because the data happen to start inside it.
-        fitted = _frames(flat, spans, tol_run)
-        jumps = [_angle(torch.as_tensor(fitted[r - 1][4]), torch.as_tensor(fitted[r][3]))
-                 for r in range(len(spans))]
-        offset = spans[max(range(len(spans)), key=lambda r: jumps[r])][0]
+        fitted = _stacked_frames(flat, spans, tol_run)
+        jumps = _angles(torch.as_tensor(np.roll(fitted[4], 1, 0)), torch.as_tensor(fitted[3]))
+        offset = spans[int(jumps.argmax())][0]
         seq = torch.cat([torch.roll(data, -offset, 0), torch.roll(data, -offset, 0)[:1]])
         flat = seq.detach().cpu().numpy().astype(np.float64)
         spans = _greedy(flat, tol_run)
     spans = _settle_joints(flat, spans, tol_run)
     pieces = _cut_long(flat, spans, max_sweep, tol_run)
-    described = [_described(frame, seq) for frame in _frames(flat, pieces, tol_run)]
-    ends = [(_project(seq[a], d), _project(seq[b], d)) for (a, b), d in zip(pieces, described)]
+    # One tensor per field for all runs, and each run's row a view of it: thousands of
+    # runs, where a tensor per run and field would cost more than their search.
+    stacked = [torch.as_tensor(x).to(seq) for x in _stacked_frames(flat, pieces, tol_run)]
+    first = torch.tensor([a for a, _ in pieces], device=seq.device)
+    last = torch.tensor([b for _, b in pieces], device=seq.device)
+    firsts, lasts = (_projected(seq[at], *stacked[:4]) for at in (first, last))
+    described = list(zip(*(x.unbind(0) for x in stacked)))
+    ends = list(zip(firsts.unbind(0), lasts.unbind(0)))
     cut = []
     if data.shape[1] == 2 and len(pieces) > 2:
         noisy = _noise_limited([b - a + 1 for a, b in pieces])
@@ -522,12 +539,13 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
     if corner_angle is not None and not noisy:
         # A run's end tangent is known to about atan(2 tol / chord): its points may lie
         # anywhere within tol of its arc.
-        chords = [float((seq[b] - seq[a]).norm()) for a, b in pieces]
-        doubt = [math.atan2(2 * tol_run, c) if c > 0 else math.pi for c in chords]
-        for r in range(1, r_count + (1 if closed else 0)):
-            margin = doubt[r - 1] + doubt[r % r_count]
-            if _angle(t_out[r - 1], t_in[r % r_count]) > corner_angle + margin:
-                corner[r] = True
+        first = torch.tensor([a for a, _ in pieces], device=seq.device)
+        last = torch.tensor([b for _, b in pieces], device=seq.device)
+        chords = (seq[last] - seq[first]).norm(dim=1)
+        doubt = torch.where(chords > 0, torch.atan2(torch.full_like(chords, 2 * tol_run), chords), math.pi).cpu()
+        joint = torch.arange(1, r_count + (1 if closed else 0))
+        jump = _angles(torch.stack(t_out)[joint - 1], torch.stack(t_in)[joint % r_count]).cpu()
+        corner[joint] = jump > corner_angle + doubt[joint - 1] + doubt[joint % r_count]
         corner[cut] = True
         if closed:
             corner[0] = corner[0] | corner[r_count]
@@ -561,11 +579,15 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
                 torch.stack([p for p, _ in ends]), torch.stack([q for _, q in ends]), vertex)
 
 
+#: Runs of this many points or fewer are noise (four points fit some circle almost
+#: whatever they are).
+NOISE_RUN = 4
+
+
 def _noise_limited(sizes: list[int]) -> bool:
-    """Whether most runs hold four points or fewer: the data are noise at this tolerance
-    (four points fit some circle almost whatever they are), and their tangent jumps say
-    nothing about corners."""
-    return sorted(sizes)[len(sizes) // 2] <= 4 and len(sizes) > 4
+    """Whether most runs hold :data:`NOISE_RUN` points or fewer: the data are noise at
+    this tolerance, and their tangent jumps say nothing about corners."""
+    return sorted(sizes)[len(sizes) // 2] <= NOISE_RUN and len(sizes) > 4
 
 
 def _model_deviations(points: np.ndarray, centre, radius, normal, direction) -> np.ndarray:
@@ -642,16 +664,35 @@ def _settled(seq: np.ndarray, triples, tol: float) -> list[tuple[int, int]]:
 def _frames(seq: np.ndarray, spans, tol: float) -> list[tuple]:
     """The fits of runs ``seq[a..b]`` for ``(a, b)`` in ``spans`` (numpy): each
     ``(centre, radius, normal, t_in, t_out, sweep, largest deviation)``."""
+    return list(zip(*_stacked_frames(seq, spans, tol)))
+
+
+def _stacked_frames(seq: np.ndarray, spans, tol: float) -> tuple[np.ndarray, ...]:
+    """:func:`_frames` as seven arrays of one row per run: ``centre (R, d), radius (R,),
+    normal (R, d or 1), t_in (R, d), t_out (R, d), sweep (R,), deviation (R,)``."""
     starts = np.array([a for a, _ in spans], dtype=np.int64)
     stops = np.array([b for _, b in spans], dtype=np.int64)
-    out = [None] * len(spans)
+    count, d = starts.shape[0], seq.shape[1]
+    out = [np.zeros((count, d)), np.zeros(count), np.zeros((count, d if d == 3 else 1)),
+           np.zeros((count, d)), np.zeros((count, d)), np.zeros(count), np.zeros(count)]
     for sel, points, mask in _by_length(seq, starts, stops):
         centre, radius, normal, deviation, direction = _circle_fits(points, mask, line_tol=tol)
         t_in, t_out, sweep = _arc_frames(points, mask, centre, radius, normal, direction)
-        largest = deviation.max(1)
-        for i, at in enumerate(sel.tolist()):
-            out[at] = (centre[i], radius[i], normal[i], t_in[i], t_out[i], sweep[i], float(largest[i]))
-    return out
+        for target, value in zip(out, (centre, radius, normal, t_in, t_out, sweep, deviation.max(1))):
+            target[sel] = value
+    return tuple(out)
+
+
+def _projected(points: Tensor, centre: Tensor, radius: Tensor, normal: Tensor, t_in: Tensor) -> Tensor:
+    """:func:`_project` of ``points (R, d)``, each onto its own run's circle or line
+    (``centre (R, d), radius (R,), normal (R, ·), t_in (R, d)``)."""
+    rel = points - centre
+    line = ~torch.isfinite(radius)
+    on_line = centre + (rel * t_in).sum(1, keepdim=True) * t_in
+    if points.shape[1] == 3:
+        rel = rel - (rel * normal).sum(1, keepdim=True) * normal
+    on_circle = centre + torch.where(line, 0.0, radius)[:, None] * rel / rel.norm(dim=1, keepdim=True).clamp(min=1e-300)
+    return torch.where(line[:, None], on_line, on_circle)
 
 
 def _described(frame, like: Tensor):
