@@ -14,7 +14,8 @@ from torch import Tensor
 
 import numpy as np
 
-from ._segment import Runs, _circle_fits, _model_deviations, _windows, segment_runs
+from ._segment import (NOISE_RUN, Runs, _circle_fits, _model_deviations, _windows, segment_runs,
+                       typical_run)
 
 __all__ = ["THIN_POINTS", "RUN_POINTS", "thinned_runs", "locate_corners"]
 
@@ -22,6 +23,16 @@ __all__ = ["THIN_POINTS", "RUN_POINTS", "thinned_runs", "locate_corners"]
 THIN_POINTS = 2000
 #: ... and takes a denser one while the median run of one arc or line holds fewer points.
 RUN_POINTS = 16
+
+
+#: The data between subsample points follow its circles where their deviation
+#: (:func:`_between_deviation`) is at most this many tolerances: two-point runs there
+#: are a subsample too coarse to show an arc, not noise.
+SMOOTH_BETWEEN = 2.0
+#: Beyond this many, the subsample may alias the shape: the data's own runs decide.
+#: (Noise of σ = tol deviates about 3 tol; a helix of 25 points a turn seen every 12th
+#: point, 170.)
+ALIASED_BETWEEN = 8.0
 
 
 def stride_index(count: int, stride: int, closed: bool) -> Tensor:
@@ -40,8 +51,10 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
     (in proportion, by a factor of 2 to 4) while the median run holds fewer than
     :data:`RUN_POINTS` points (features finer than the
     subsample resolves) unless the runs are noise-limited (``Runs.noisy``, and no
-    longer in points after a halving: denser noise is no better resolved).
-    ``max_points=None`` keeps every point.
+    longer in points after a halving: denser noise is no better resolved).  A stride
+    whose subsample the data between are far from (:func:`_between_deviation`) is kept
+    only where the data's own runs (:func:`~evolution._segment.typical_run`) are noise
+    or long enough for it.  ``max_points=None`` keeps every point.
 
     Returns:
         ``(index (K,), runs)``: data indices of the subsample, on the device of
@@ -60,9 +73,22 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
         # whether the subsample is too coarse to show an arc (a helix of 1,200 turns at
         # 8 points a turn: its 10,000 two-point runs stopped the search, and the fit
         # started on 10,000 segments where the data need 5,000) or the data are noise.
-        noise_limited = runs.noisy and before is not None and median <= 1.25 * before and (
-            median > 2 or not _smooth_between(data, index, tol))
-        if stride == 1 or median >= RUN_POINTS or noise_limited:
+        short_noise = runs.noisy and before is not None and median <= 1.25 * before
+        between = 0.0 if stride == 1 or not (short_noise or median >= RUN_POINTS) \
+            else _between_deviation(data, index) / tol
+        noise_limited = short_noise and (median > 2 or between > SMOOTH_BETWEEN)
+        done = stride == 1 or median >= RUN_POINTS or noise_limited
+        if done and between > ALIASED_BETWEEN:
+            # The data between subsample points are far from circles through its triples:
+            # a subsample too coarse for the shape, whose runs may even look long (a helix
+            # of 25 points a turn, every 50th point: a slow helix of 1.6 turns a point), or
+            # strong noise.  The runs of the data themselves, from a few places, tell (and
+            # cost little where they are short).
+            full = typical_run(data.detach().cpu().numpy().astype(np.float64), tol) + 1
+            if NOISE_RUN < full < RUN_POINTS * stride:
+                before, stride = None, max(1, min(stride // 2, full // RUN_POINTS))
+                continue
+        if done:
             return index, runs
         # Runs hold about `median` points at this stride: the stride that gives them
         # RUN_POINTS, but at least halved and at most quartered (noise, whose runs stay
@@ -71,14 +97,14 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
         before, stride = median, max(1, min(stride // 2, max(stride // 4, wanted)))
 
 
-def _smooth_between(data: Tensor, index: Tensor, tol: float, samples: int = 64) -> bool:
-    """Whether the data ``(M, d)`` between the subsample points ``data[index]`` follow
-    the circles through consecutive subsample triples: for at most ``samples`` triples
-    spread along the data, the median of the largest distance of the points from the
-    first to the third of a triple to its circle is at most twice ``tol``."""
+def _between_deviation(data: Tensor, index: Tensor, samples: int = 64) -> float:
+    """How far the data ``(M, d)`` between the subsample points ``data[index]`` are
+    from the circles through consecutive subsample triples: for at most ``samples``
+    triples spread along the data, the median of the largest distance of the points from
+    the first to the third of a triple to its circle."""
     k = int(index.shape[0])
     if k < 3:
-        return True
+        return 0.0
     picks = np.unique(np.linspace(0, k - 3, min(samples, k - 2)).round().astype(np.int64))
     at = index.cpu().numpy()
     flat = data.detach().cpu().numpy().astype(np.float64)
@@ -86,7 +112,7 @@ def _smooth_between(data: Tensor, index: Tensor, tol: float, samples: int = 64) 
     centre, radius, normal, _, direction = _circle_fits(triples, np.ones(triples.shape[:2], bool))
     between, mask = _windows(flat, at[picks], at[picks + 2])
     deviation = np.where(mask, _model_deviations(between, centre, radius, normal, direction), 0.0)
-    return float(np.median(deviation.max(1))) <= 2 * tol
+    return float(np.median(deviation.max(1)))
 
 
 def locate_corners(data: Tensor, index: Tensor, corners: Tensor, closed: bool) -> list[int]:

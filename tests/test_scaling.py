@@ -11,6 +11,7 @@ import arcsplines
 import evolution
 import phsplines
 from arcsplines._init import initial_spline
+from evolution._segment import segment_runs
 from evolution._spatial import _FEW_PAIRS, candidate_pairs
 from experiments.helix import helix_points
 from experiments.paper_data import helix_turns_points
@@ -131,6 +132,16 @@ def test_thinning_goes_denser_for_fine_features_and_not_for_noise():
     noisy = helix_points(20_000) + 0.01 * torch.randn(20_000, 3, generator=g, dtype=F64)
     index, runs = evolution.thinned_runs(noisy, 1e-3, False, None, max_points=1000)
     assert runs.noisy and index.shape[0] < 20_000
+
+
+def test_thinning_refuses_a_subsample_that_aliases_the_shape():
+    # 25 points a turn: a coarse subsample aliases the helix (every 9th point turns 130°
+    # a step; its 800 runs were taken for the shape, whose data need 1,334).
+    data = helix_turns_points(320, 8_000)
+    tol = 1e-3 * arcsplines.bounding_box_diameter(helix_points(100))
+    index, runs = evolution.thinned_runs(data, tol, False, None, max_points=200)
+    full = segment_runs(data, tol, corner_angle=None)
+    assert index.shape[0] == 8_000 and runs.start.shape[0] == full.start.shape[0]
 
 
 def test_bench_scaling_quick_writes_its_table(tmp_path):
