@@ -711,13 +711,7 @@ def _describe(points: Tensor | np.ndarray, tol: float, like: Tensor | None = Non
 
 def _project(point: Tensor, described) -> Tensor:
     """``point (d,)`` projected onto a run's fitted circle or line (:func:`_describe`)."""
-    centre, radius, normal, t_in = described[:4]
-    rel = point - centre
-    if not bool(torch.isfinite(radius)):
-        return centre + (rel @ t_in) * t_in
-    if point.shape[0] == 3:
-        rel = rel - (rel @ normal) * normal
-    return centre + radius * rel / rel.norm().clamp(min=1e-300)
+    return _projected(point[None], *(x[None] for x in described[:4]))[0]
 
 
 #: Runs of this many points or fewer may be the pieces of a sparsely sampled fillet (or

@@ -81,8 +81,8 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
         if done and between > ALIASED_BETWEEN:
             # The data between subsample points are far from circles through its triples:
             # a subsample too coarse for the shape, whose runs may even look long (a helix
-            # of 25 points a turn, every 50th point: a slow helix of 1.6 turns a point), or
-            # strong noise.  The runs of the data themselves, from a few places, tell (and
+            # of 25 points a turn, every 50th point: two turns a point, all on one straight
+            # line), or strong noise.  The runs of the data themselves, from a few places, tell (and
             # cost little where they are short).
             full = typical_run(data.detach().cpu().numpy().astype(np.float64), tol) + 1
             if NOISE_RUN < full < RUN_POINTS * stride:
