@@ -30,8 +30,9 @@ RUN_POINTS = 16
 #: are a subsample too coarse to show an arc, not noise.
 SMOOTH_BETWEEN = 2.0
 #: Beyond this many, the subsample may alias the shape: the data's own runs decide.
-#: (Noise of σ = tol deviates about 3 tol; a helix of 25 points a turn seen every 12th
-#: point, 170.)
+#: (Measured on 100,000 helix points, strides 3 to 50: noise of σ = tol deviates 2-4 tol,
+#: of σ = 3 tol 6-10 tol, whose runs then say noise; a helix of 25 points a turn seen
+#: every 12th point, 187 tol.)
 ALIASED_BETWEEN = 8.0
 
 
