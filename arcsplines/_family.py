@@ -32,6 +32,11 @@ __all__ = ["ArcSplineFamily", "SegmentControls"]
 #: Smallest weight w = cos φ of a valid arc (φ the half sweep): sweeps up to 240°.
 MIN_WEIGHT = -0.5
 
+#: The damping of a primary arc's parameters is measured in the size of the curve's
+#: part from this many primary arcs before it to as many after it
+#: (:meth:`ArcSplineFamily.damping_scale`).
+DAMPING_REACH = 8
+
 #: Shortest chord of a valid segment, relative to the curve's size.
 MIN_CHORD = 1e-7
 
@@ -51,6 +56,15 @@ class SegmentControls:
 
 def _rotation_size(dim: int) -> int:
     return 3 if dim == 3 else 1
+
+
+def _size(m: Tensor, h: Tensor) -> Tensor:
+    """The size of primary arcs ``m (..., n, d)``, ``h (..., n)``: twice the largest
+    distance of a chord midpoint from their mean plus twice the mean half chord
+    (rotation invariant, so that damping does not depend on how the data are posed);
+    ``(...)``."""
+    spread = (m - m.mean(-2, keepdim=True)).norm(dim=-1).amax(-1)
+    return 2 * spread + 2 * (h * h).mean(-1)
 
 
 class ArcSplineFamily(ShapeFamily):
@@ -328,16 +342,38 @@ class ArcSplineFamily(ShapeFamily):
     # ---------------------------------------------------------------- hooks
     def parameter_scale(self, s: Tensor) -> Tensor:
         m, h, k, w, ell = self.split(s)
-        # Rotation invariant, so that damping does not depend on how the data are posed.
-        size = 2 * (m - m.mean(0)).norm(dim=1).max() + 2 * (h * h).mean()
-        size = size.clamp(min=torch.finfo(s.dtype).tiny)
+        return self._block_scales(_size(m, h).expand(self.primaries))
+
+    def damping_scale(self, s: Tensor) -> Tensor:
+        """Each primary arc's parameters in the size of the curve's part around it: the
+        :data:`DAMPING_REACH` primary arcs either side (the whole curve when it has no
+        more than that).  The whole curve's size for every arc, as
+        :meth:`parameter_scale`, made the rotations and shapes of a long curve's small
+        arcs weigh 1e-8 of the mean diagonal, which λ = 1e-6 then held back: the
+        100,000-point helix of 16,669 segments crept at 1.5 tol for dozens of steps,
+        where undamped steps settle at 0.96 tol in three.  A curve made longer by more
+        arcs of the same size is now damped as a short one."""
+        m, h, k, w, ell = self.split(s)
+        n, width = self.primaries, 2 * DAMPING_REACH + 1
+        if n <= width:
+            return self.parameter_scale(s)
+        offsets = torch.arange(width, device=m.device)
+        if self.closed:
+            window = (torch.arange(n, device=m.device)[:, None] - DAMPING_REACH + offsets) % n
+        else:
+            first = (torch.arange(n, device=m.device) - DAMPING_REACH).clamp(0, n - width)
+            window = first[:, None] + offsets
+        return self._block_scales(_size(m[window], h[window]))
+
+    def _block_scales(self, size: Tensor) -> Tensor:
+        """``(P,)`` scales from a size ``(n,)`` per primary arc: ``m``, ``k`` and ``ℓ`` in
+        that size, ``h`` in its square root (the half chord is ``h²``), ``w`` in radians."""
+        size = size.clamp(min=torch.finfo(size.dtype).tiny)
         d, q = self.dim, self.q
-        block = s.new_ones(q + 1)
-        block[:d] = size
-        block[d] = size.sqrt()
-        block[d + 1] = size
-        block[q] = size
-        return block.repeat(self.primaries)[: self.num_params]
+        block = size[:, None].repeat(1, q + 1)
+        block[:, d] = size.sqrt()
+        block[:, d + 2:q] = 1.0
+        return block.reshape(-1)[: self.num_params]
 
     def band_order(self) -> Tensor:
         """Blocks in the order 0, n−1, 1, n−2, ... for closed curves (a cyclic chain

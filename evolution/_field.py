@@ -56,7 +56,8 @@ class GaussNewtonField(nn.Module):
         family: the curve family (topology).
         data: ``(M, d)`` data points.
         damping: λ, dimensionless Tikhonov weight (relative to the mean diagonal of the
-            normal matrix in the family's parameter scales).
+            normal matrix in the family's damping scales,
+            :meth:`~evolution.family.ShapeFamily.damping_scale`).
         normal_weight: ω⊥.
         end_weight: ω_v.
         pin_ends: weight of two more rows for an open curve, ``|J(t_end) ṡ − (p − x(t_end))|²``
@@ -183,7 +184,7 @@ class GaussNewtonField(nn.Module):
         normal_res = residuals - unit * (unit * residuals).sum(1, keepdim=True)
         rows = jac.with_values(root[:, None, None] * normal_jac)
         extra = [reg(family, s) for reg in self.regularizers]
-        scale = family.parameter_scale(s)
+        scale = family.damping_scale(s)
         free = None
         if self.frozen is not None:
             # A zero scale takes a parameter out of every row and gives it no velocity.

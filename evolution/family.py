@@ -131,6 +131,14 @@ class ShapeFamily(abc.ABC):
         depend on the units of the data."""
         return torch.ones_like(s)
 
+    def damping_scale(self, s: Tensor) -> Tensor:
+        """The parameter scales ``(P,)`` in which the field's damping is measured
+        (default: :meth:`parameter_scale`).  A family whose parameters hold a long curve
+        with strengths decades apart in the curve's scales (small arcs of a long curve)
+        gives each part its local size here, so that one relative λ damps every part
+        alike; the minimax polish's trust region stays in :meth:`parameter_scale`."""
+        return self.parameter_scale(s)
+
     def band_order(self) -> Tensor | None:
         """A permutation ``(P,)`` of the parameters in which the normal matrix is banded,
         or ``None`` when it is dense (every point depends on most parameters)."""

@@ -248,6 +248,39 @@ def test_fit_commutes_with_rigid_motions():
     assert abs(len(d1.pieces()) - len(d2.pieces())) <= 1
 
 
+def test_damping_does_not_grow_with_the_curve_length():
+    # A helix of the same density made longer (more arcs of the same size) is the same
+    # problem arc by arc: four damped Gauss-Newton steps from the start of its runs must
+    # get as far on 2,000 segments as on 600.  With damping measured in the whole curve's
+    # size the longer one lagged (1.21 against 1.13 tol) and a 100,000-point helix crept.
+    from arcsplines._init import spline_from_runs
+
+    reached = []
+    for count in (3000, 10000):
+        th = torch.arange(count, dtype=F64) * (2 * math.pi * 4 / 100)
+        data = torch.stack([torch.cos(th), torch.sin(th), 0.2 * th], 1)
+        tol = 3e-3
+        family, s = spline_from_runs(data, evolution.segment_runs(data, tol))
+        field = GaussNewtonField(family, data, damping=1e-6, pin_ends=1.0)
+        for _ in range(4):
+            family, s = family.rechart(s + field.evaluate(s).sdot)
+            field = field.replace(family=family)
+        reached.append(float(field.evaluate(s).distances.max()) / tol)
+    assert reached[0] < 1.1
+    assert abs(reached[1] - reached[0]) < 0.01 * reached[0]
+    # An arc's damping scale does not see how far the curve goes on: a part of the
+    # curve gives its inner arcs the scales that the whole gives them.
+    from arcsplines._family import DAMPING_REACH
+
+    whole = family.damping_scale(s)
+    window = family.window(s, 600, 720, 60)
+    inner = slice((DAMPING_REACH + 1) * (family.q + 1),
+                  (window.family.primaries - DAMPING_REACH - 1) * (family.q + 1))
+    torch.testing.assert_close(window.family.damping_scale(window.s)[inner], whole[window.params][inner],
+                               rtol=1e-12, atol=0)
+    assert whole.max() < 0.1 * family.parameter_scale(s).max()
+
+
 def test_fit_in_the_plane_matches_fit_in_space():
     th = torch.linspace(0, 4, 90, dtype=F64)
     flat = torch.stack([th, 0.5 * torch.cos(1.5 * th)], 1)
