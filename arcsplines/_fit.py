@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 
@@ -12,7 +13,7 @@ from evolution import OUTLIER_REACH, FitResult, GaussNewtonField, Stopping
 from evolution._robust import check_loss
 
 from ._init import initial_spline, spline_from_runs
-from ._merge import merge_biarcs, straighten_primaries, tangent_lines
+from ._merge import MERGE_WEIGHT, merge_biarcs, polish_merges, straighten_primaries, tangent_lines
 from ._module import ArcSpline
 
 __all__ = ["MINIMAX_STEPS", "PAPER_METHOD", "bounding_box_diameter", "fit"]
@@ -22,6 +23,10 @@ _AUTO = "auto"
 #: Linear programs of the minimax polish per stable curve that misses the tolerance
 #: narrowly (most converge in 3-10).
 MINIMAX_STEPS = 20
+
+#: Step budget of the re-evolution after a biarc is merged into a neighbour
+#: (:func:`~arcsplines._merge.polish_merges`).
+MERGE_STEPS = 30
 
 #: The settings of the circular-spline paper's method beside its start (``primary_arcs``):
 #: three arcs per refinement round, no coarsening, merging, reweighting, line search or
@@ -245,6 +250,24 @@ def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResu
         s_lined, lined = tangent_lines(result.family, s_merged, kept, tol, size)
         if bool(lined.any()):
             s_merged = merge_biarcs(result.family, s_lined, kept, tol, size, fixed=lined)
+        steps = settings.get("minimax_steps", 0)
+        if steps:
+            def refit(family, start, equality, frozen):
+                def rows(fam, state):
+                    c, g = equality(fam, state)
+                    return g, -c, MERGE_WEIGHT
+                merge_field = field.replace(family=family, data=kept, frozen=frozen,
+                                            regularizers=tuple(field.regularizers) + (rows,))
+                budget = dataclasses.replace(stopping, max_steps=MERGE_STEPS)
+                evolved = evolution.evolve(merge_field, start, stopping=budget, line_search=True,
+                                           adaptive_damping=True)
+                fam = evolved.family
+                s_new = evolution.minimax_polish(fam, evolved.s, kept, steps, target=tol, frozen=frozen,
+                                                 equality=lambda state: equality(fam, state))[0]
+                return fam, s_new
+            family, s_merged = polish_merges(result.family, s_merged, kept, tol, size, refit)
+            if family is not result.family:
+                result.family = family
         if not torch.equal(s_merged, result.s):
             result.s = s_merged
             result.t = result.family.foot_points(s_merged, data)

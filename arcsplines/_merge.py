@@ -18,8 +18,8 @@ from torch import Tensor
 from . import _geometry as geo
 from ._family import MIN_CHORD, MIN_WEIGHT, ArcSplineFamily
 
-__all__ = ["STRAIGHT_SAGITTA", "continuing_lengths", "merge_biarcs", "segment_sagittas",
-           "straight_lengths", "straighten_primaries", "tangent_lines"]
+__all__ = ["STRAIGHT_SAGITTA", "continuing_lengths", "merge_biarcs", "polish_merges",
+           "segment_sagittas", "straight_lengths", "straighten_primaries", "tangent_lines"]
 
 #: ℓ searched, as factors of the current one: a wide sweep, and a fine one near 1 (a
 #: root next to the current ℓ may have invalid biarcs a coarse step beyond it: ℓ̂ < 0).
@@ -107,6 +107,18 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
     return torch.where(good, root, torch.full_like(root, float("nan")))
 
 
+def _primary_circles(family: ArcSplineFamily, s: Tensor):
+    """The primary arcs' controls ``(a, c, b, w)`` and circles ``(centre, radius,
+    normal, line_point, line_dir, is_line)``, each ``(n, ...)``."""
+    m, h, k, w, _ = family.split(s)
+    a, c, b, wt = geo.primary_controls(m, h, k, w, family.frames)
+    mid, ex, ey, half, sin_phi = geo.arc_frame(a, c, b, wt)
+    is_line = sin_phi <= 1e-12
+    centre, radius = geo.arc_circles(mid, ey, half, sin_phi, wt)
+    normal = geo._unit(geo.cross(ex, ey)) if family.dim == 3 else torch.zeros_like(ex)
+    return (a, c, b, wt), (centre, radius, normal, a, ex, is_line)
+
+
 def continuing_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[Tensor, Tensor]:
     """For each biarc ``(n_biarcs,)``: the ℓ for which its first arc lies on the circle
     (or line) of the primary arc before it, and the ℓ for which its second arc lies on
@@ -115,16 +127,10 @@ def continuing_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple
     nb = family.num_biarcs
     if nb == 0:
         return s.new_zeros(0), s.new_zeros(0)
-    m, h, k, w, _ = family.split(s)
-    a, c, b, wt = geo.primary_controls(m, h, k, w, family.frames)
-    mid, ex, ey, half, sin_phi = geo.arc_frame(a, c, b, wt)
-    is_line = sin_phi <= 1e-12
-    centre, radius = geo.arc_circles(mid, ey, half, sin_phi, wt)
-    normal = geo._unit(geo.cross(ex, ey)) if family.dim == 3 else torch.zeros_like(ex)
+    _, circles = _primary_circles(family, s)
     nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
     idx = torch.cat([torch.arange(nb, device=s.device), nxt])      # before, then after
-    roots = _biarc_roots(family, s, (centre[idx], radius[idx], normal[idx], a[idx], ex[idx],
-                                     is_line[idx]), size)
+    roots = _biarc_roots(family, s, tuple(x[idx] for x in circles), size)
     return roots[:nb], roots[nb:]
 
 
@@ -367,3 +373,123 @@ def tangent_lines(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
         return torch.div(near - 1, 3, rounding_mode="floor")
 
     return _keep_within(family, s, data, tol, candidates, apply, owners)
+
+
+#: :func:`polish_merges` tries a merge whose curve, right after ℓ is moved, misses the
+#: tolerance by at most this factor.
+MERGE_REACH = 10.0
+#: Weight of a merge's constraint row in the re-evolution (against unit-weight data rows).
+MERGE_WEIGHT = 1e6
+#: :func:`polish_merges` stops after this many failed trials in a row: each refits the
+#: whole curve, and the candidates come best first (the bench's shapes needed at most 4).
+MERGE_MISSES = 6
+
+
+def _joint_offsets(family: ArcSplineFamily, s: Tensor, merges: list[tuple[int, int]]) -> Tensor:
+    """``(E,)`` signed distances of the joints of the biarcs ``merges`` (``(biarc,
+    side)``: side 0, the first arc continues the primary before; 1, the second arc the
+    one after) from the circles (or lines) they are to lie on."""
+    nb = family.num_biarcs
+    (a, c, b, _), circles = _primary_circles(family, s)
+    ell = family.split(s)[4]
+    i = torch.tensor([m[0] for m in merges], device=s.device)
+    nxt = (i + 1) % family.primaries
+    target = torch.where(torch.tensor([m[1] for m in merges], device=s.device) == 0, i, nxt)
+    _, joint, _, _, _, _ = geo.biarc_controls(b[:nb][i], c[:nb][i], a[nxt], c[nxt], ell[i])
+    return _signed_offset(joint, *(x[target] for x in circles))
+
+
+def merge_constraint(merges: list[tuple[int, int]]):
+    """The joints of ``merges`` on their circles as ``equality(family, s) -> (c (E,),
+    G (E, P))``: their offsets and the offsets' Jacobian."""
+    def equality(family, s):
+        jac = torch.autograd.functional.jacobian(lambda x: _joint_offsets(family, x, merges), s)
+        return _joint_offsets(family, s, merges).detach(), jac.detach().reshape(len(merges), -1)
+    return equality
+
+
+def _merged_biarcs(family: ArcSplineFamily, s: Tensor, size: float) -> Tensor:
+    """``(n_biarcs,)`` bool: biarcs one of whose arcs already continues a primary arc
+    or is a line (a writer emits it with a neighbour, or as a line)."""
+    first, second = continuing_lengths(family, s, size)
+    ell = family.split(s)[4]
+    close = lambda x: torch.isfinite(x) & ((x - ell).abs() <= 1e-9 * ell.abs())
+    bent = segment_sagittas(family, s)
+    nb = family.num_biarcs
+    return close(first) | close(second) | (bent[1::3][:nb] == 0) | (bent[2::3][:nb] == 0)
+
+
+def polish_merges(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float, size: float,
+                  refit):
+    """Merge biarc arcs into their neighbours where :func:`merge_biarcs` could not: move a
+    biarc's ℓ to where one of its arcs continues a neighbouring primary arc (the curve
+    then misses the tolerance somewhere, by at most :data:`MERGE_REACH` of it), fit the
+    curve again with that joint, and those of the earlier merges, held on their circles
+    (``refit(family, s, equality, frozen) -> (family, s)``: a re-evolution and minimax
+    polish under the constraints :func:`merge_constraint`, with the ``frozen (P,)``
+    parameters of the biarcs merged before and of the primaries beside them held), and
+    keep the merge where the new curve, with every merged ℓ set exactly again, has every
+    point of ``data`` within ``tol``.  Planar curves only (in space a joint on a circle
+    is two conditions), of at most 400 parameters; candidates in order of their error
+    right after the move, until :data:`MERGE_MISSES` in a row have failed.
+
+    Returns:
+        ``(family, s)`` (the family's charts may have moved)."""
+    nb = family.num_biarcs
+    if family.dim != 2 or nb == 0 or family.num_params > 400:
+        return family, s
+    ell_index = family.primary_offsets()[:nb] + family.q
+    done = _merged_biarcs(family, s, size)
+    frozen = torch.zeros(family.num_params, dtype=torch.bool, device=s.device)
+    q1 = family.q + 1
+    for i in torch.nonzero(done).flatten().tolist():
+        frozen[ell_index[i]] = True
+        for j in (i, (i + 1) % family.primaries):
+            frozen[j * q1: j * q1 + family.q] = True
+
+    def worst(fam, state):
+        t = fam.foot_points(state, data)
+        d = (fam.points(state, t) - data).norm(dim=1)
+        if not fam.closed:
+            ends = torch.tensor(fam.domain, dtype=s.dtype, device=s.device)
+            d = torch.cat([d, (fam.points(state, ends) - data[[0, -1]]).norm(dim=1)])
+        return float(d.max())
+
+    def moved(fam, state, merges):
+        roots = continuing_lengths(fam, state, size)
+        out = state.clone()
+        for i, side in merges:
+            value = roots[side][i]
+            if not bool(torch.isfinite(value)):
+                return None
+            out[ell_index[i]] = value
+        return out if fam.is_valid(out) else None
+
+    candidates = []
+    for side in (0, 1):
+        for i in torch.nonzero(~done).flatten().tolist():
+            trial = moved(family, s, [(i, side)])
+            if trial is not None:
+                error = worst(family, trial)
+                if error <= MERGE_REACH * tol:
+                    candidates.append((error, i, side))
+    merges: list[tuple[int, int]] = []
+    misses = 0
+    for _, i, side in sorted(candidates):
+        if done[i]:
+            continue
+        if misses >= MERGE_MISSES:
+            break
+        tried = merges + [(i, side)]
+        start = moved(family, s, tried)
+        if start is None:
+            continue
+        new_family, new_s = refit(family, start, merge_constraint(tried), frozen)
+        final = moved(new_family, new_s, tried)
+        if final is not None and worst(new_family, final) <= tol:
+            family, s, merges = new_family, final, tried
+            done[i] = True
+            misses = 0
+        else:
+            misses += 1
+    return family, s

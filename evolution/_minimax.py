@@ -190,11 +190,13 @@ def _regions(a: scipy.sparse.csr_matrix, over: np.ndarray, held: np.ndarray | No
     return columns, column_region, touching, row_region, count
 
 
-def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float):
+def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float, equality=None):
     """One linear program for every region: minimise the sum of the regions' largest
     linearised residuals (each region's own, so the regions stay independent), with a
-    small cost on the step.  Returns the step ``(P,)`` (zero outside the free columns)
-    or ``None`` where HiGHS fails."""
+    small cost on the step, and, with ``equality = (c (E,), G (E, P))``, the linearised
+    constraints ``c + G δ = 0``.  Returns the step ``(P,)`` (zero outside the free
+    columns) or ``None`` where HiGHS fails (or the constraints cannot be met within the
+    trust region)."""
     columns, column_region, touching, row_region, count = regions
     ea, aa = e[touching], a[touching][:, columns]
     # In units of each region's largest residual: HiGHS's tolerances are absolute, and
@@ -227,8 +229,14 @@ def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float):
     per_column = _STEP_COST / sizes[column_region]
     cost = np.concatenate([per_column, per_column, np.ones(count)])
     bounds = np.array([(0.0, radius)] * (2 * params) + [(0.0, np.inf)] * count)
+    a_eq = b_eq = None
+    if equality is not None:
+        c, g = equality
+        g = g[:, columns]
+        a_eq = np.hstack([g, -g, np.zeros((g.shape[0], count))])
+        b_eq = -c
     # HiGHS's presolve took 40 % of its time on these small, dense programs.
-    lp = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs-ds",
+    lp = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ds",
                  options={"presolve": False})
     if lp.status != 0:
         return None
@@ -238,7 +246,7 @@ def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float):
 
 
 def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float = 0.0,
-                   measure=None, frozen: Tensor | None = None):
+                   measure=None, frozen: Tensor | None = None, equality=None):
     """Lower the largest distance of ``data (M, d)`` from the curve ``s (P,)`` of
     ``family`` by at most ``steps`` linear programs (see the module's docstring).
 
@@ -257,11 +265,18 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
         measure: ``measure(s, index=None) -> (t, distances)`` of ``data`` (or of
             ``data[index]``) (default: the family's foot points).
         frozen: optional ``(P,)`` bool, parameters the steps leave as they are.
+        equality: optional ``equality(s) -> (c (E,), G (E, P))``, constraints
+            ``c(s) = 0`` that every step keeps to first order (``G`` the Jacobian
+            ``∂c/∂s``), each step also correcting what ``c`` drifted by.  Only for
+            curves of at most :data:`_GLOBAL_COLUMNS` parameters (all of them move).
 
     Returns:
         ``(s, t, distances, accepted)``: the best state found, its foot parameters and
         distances ``(M,)``, and the number of accepted steps (0: ``s`` unchanged).
     """
+    if equality is not None and family.num_params > _GLOBAL_COLUMNS:
+        raise ValueError(f"equality constraints need a curve of at most {_GLOBAL_COLUMNS} "
+                         f"parameters, got {family.num_params}")
     if measure is None:
         def measure(state, index=None):
             points = data if index is None else data[index]
@@ -354,14 +369,18 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
         before = np.zeros(count)
         np.maximum.at(before, row_region, now[point[touching]])
         taken = None
+        constraint = None
+        if equality is not None:
+            c, g = equality(s)
+            constraint = (c.double().cpu().numpy(), (g * scale).double().cpu().numpy())
         while radius >= _SMALLEST_RADIUS and taken is None:
-            step = _program(e, a, regions, radius)
+            step = _program(e, a, regions, radius, constraint)
             full = None if step is None else trial_state(step)
             if full is not None and full[3].max() < now.max() and stray(*full[:2], full[4]) <= allowed:
                 taken = full
                 radius = min(2 * radius, _LARGEST_RADIUS)
                 break
-            if full is not None and count > 1:
+            if full is not None and count > 1 and constraint is None:
                 # Regions are independent to first order: keep those whose own largest
                 # distance fell, and try again without the others.
                 after = np.zeros(count)

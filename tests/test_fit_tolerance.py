@@ -501,3 +501,34 @@ def test_the_minimax_polish_never_raises_the_largest_error():
         distances = evolution.minimax_polish(ls.family, ls.s, data, steps)[2]
         assert float(distances.max()) <= before
 
+
+
+def test_the_minimax_polish_keeps_its_equality_constraints():
+    # Two linear constraints on the shape parameters (an ℓ held, two parameters tied)
+    # are kept by every step while the largest error still falls.
+    shape, data, ls = _least_squares_sine()
+    p = ls.s.shape[0]
+    ell_index = int(ls.family.primary_offsets()[1]) + ls.family.q
+    grad = torch.zeros(2, p, dtype=F64)
+    grad[0, ell_index] = 1.0
+    grad[1, 0], grad[1, 6] = 1.0, -1.0
+    start = ls.s.clone()
+
+    def equality(state):
+        return grad @ (state - start), grad
+
+    s, _, distances, accepted = evolution.minimax_polish(ls.family, ls.s, data, 10,
+                                                         target=shape.tol, equality=equality)
+    assert accepted > 0 and float(distances.max()) < ls.max_error
+    assert float((grad @ (s - start)).abs().max()) <= 1e-9 * float(ls.s.abs().max())
+
+
+def test_merges_fitted_under_constraints_reach_the_greedy_count():
+    # Least squares and the minimax polish leave the ellipse at 10 pieces; a biarc arc
+    # merged into its neighbour, with the curve fitted again while that joint is held
+    # on the neighbour's circle, gives 9: the greedy G0 welder's count, now G1.
+    shape = shapes.TOOLPATH_SHAPES["ellipse"]
+    data = shape.points()
+    result = arcsplines.fit(data, tol=shape.tol)
+    assert len(result.pieces()) <= 9 < result.curve.num_segments
+    check_fit(result, data, shape.tol)
