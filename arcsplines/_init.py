@@ -106,36 +106,45 @@ def initial_spline(data: Tensor, primaries: int, closed: bool = False):
 
 # ------------------------------------------------------------ from the data's shape
 def _rotate(v: Tensor, normal: Tensor, angle: Tensor) -> Tensor:
-    """``v: (K, d)`` turned by ``angle: (K,)`` about ``normal`` (d = 3: unit axis;
-    d = 2: ``(1,)`` sense ±1)."""
+    """``v: (K, d)`` turned by ``angle: (K,)`` about ``normal (K, d)`` (d = 3: unit axes;
+    d = 2: ``(K, 1)`` senses ±1)."""
     c, s = torch.cos(angle)[:, None], torch.sin(angle)[:, None]
     if v.shape[1] == 2:
-        return c * v + s * normal[0] * geo.perp2(v)
-    n = normal.expand_as(v)
-    return c * v + s * geo.cross(n, v) + (1 - c) * geo._dot(n, v)[:, None] * n
+        return c * v + s * normal[:, :1] * geo.perp2(v)
+    return c * v + s * geo.cross(normal, v) + (1 - c) * geo._dot(normal, v)[:, None] * normal
 
 
 def _target_points(runs, data_seq: Tensor, pieces: list[tuple[int, int]]):
     """Start, middle and end points ``(R', d)`` of each target arc: run ``r`` cut into
-    ``parts`` arcs of equal sweep (or length) on its fitted circle (or line)."""
-    starts, middles, ends, ranges = [], [], [], []
-    for r, parts in pieces:
-        lo, hi = int(runs.start[r]), int(runs.stop[r])
-        cuts = [lo + round(i * (hi - lo) / parts) for i in range(parts + 1)]
-        ranges.extend(zip(cuts[:-1], cuts[1:]))
-        p0, p1 = runs.point_in[r][None], runs.point_out[r][None]
-        f = torch.arange(2 * parts + 1, dtype=data_seq.dtype, device=data_seq.device) / (2 * parts)
-        if not bool(torch.isfinite(runs.radius[r])):
-            pts = p0 + f[:, None] * (p1 - p0)
-        else:
-            centre = runs.centre[r]
-            angle = f * runs.sweep[r]
-            pts = centre + _rotate((p0 - centre).expand(f.shape[0], -1), runs.normal[r], angle)
-            pts[-1] = p1[0]
-        starts.append(pts[0:-1:2])
-        middles.append(pts[1::2])
-        ends.append(pts[2::2])
-    return torch.cat(starts), torch.cat(middles), torch.cat(ends), ranges
+    ``parts`` arcs of equal sweep (or length) on its fitted circle (or line); and the
+    data ranges ``[(lo, hi)]`` of the target arcs.  One array operation for all runs (a
+    loop over 16,667 runs took 10 s of a 42 s fit)."""
+    device = data_seq.device
+    run = torch.tensor([r for r, _ in pieces], dtype=torch.long, device=device)
+    parts = torch.tensor([p for _, p in pieces], dtype=torch.long, device=device)
+    arc_run = torch.repeat_interleave(run, parts)                      # (R',)
+    total = torch.repeat_interleave(parts, parts)
+    first = torch.cumsum(parts, 0) - parts
+    part = torch.arange(arc_run.shape[0], device=device) - torch.repeat_interleave(first, parts)
+    lo, hi = runs.start.to(device)[arc_run], runs.stop.to(device)[arc_run]
+    # Python's round() of the same double, half to even like torch.round.
+    cut = lambda i: lo + torch.round(i * (hi - lo) / total.double()).long()
+    ranges = list(zip(cut(part).tolist(), cut(part + 1).tolist()))
+    p0, p1 = runs.point_in[arc_run], runs.point_out[arc_run]
+    line = ~torch.isfinite(runs.radius[arc_run])
+    centre, normal, sweep = runs.centre[arc_run], runs.normal[arc_run], runs.sweep[arc_run]
+    last = part == total - 1
+
+    def at(step: Tensor) -> Tensor:
+        f = step.to(data_seq.dtype) / (2 * total).to(data_seq.dtype)
+        on_line = p0 + f[:, None] * (p1 - p0)
+        on_arc = centre + _rotate(p0 - centre, normal, f * sweep)
+        return torch.where(line[:, None], on_line, on_arc)
+
+    ends = at(2 * part + 2)
+    # The last target arc of a run ends where its fitted arc does, exactly.
+    ends = torch.where((last & ~line)[:, None], p1, ends)
+    return at(2 * part), at(2 * part + 1), ends, ranges
 
 
 def _padded(runs, closed: bool) -> list[tuple[int, int]]:
