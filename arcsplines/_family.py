@@ -346,13 +346,14 @@ class ArcSplineFamily(ShapeFamily):
 
     def damping_scale(self, s: Tensor) -> Tensor:
         """Each primary arc's parameters in the size of the curve's part around it: the
-        :data:`DAMPING_REACH` primary arcs either side (the whole curve when it has no
-        more than that).  The whole curve's size for every arc, as
-        :meth:`parameter_scale`, made the rotations and shapes of a long curve's small
-        arcs weigh 1e-8 of the mean diagonal, which λ = 1e-6 then held back: the
-        100,000-point helix of 16,669 segments crept at 1.5 tol for dozens of steps,
-        where undamped steps settle at 0.96 tol in three.  A curve made longer by more
-        arcs of the same size is now damped as a short one."""
+        :data:`DAMPING_REACH` primary arcs either side, the window shifted inwards at an
+        open curve's ends (the whole curve's size, :meth:`parameter_scale`, when it has
+        at most ``2 DAMPING_REACH + 1`` primaries).  The whole curve's size for every
+        arc made the rotations and shapes of a long curve's small arcs weigh 1e-8 of the
+        mean diagonal, which λ = 1e-6 then held back: the 100,000-point helix of 16,669
+        segments crept at 1.5 tol for dozens of steps, where undamped steps settle at
+        0.96 tol in three (30,000 points).  A curve made longer by more arcs of the same
+        size is now damped as a short one."""
         m, h, k, w, ell = self.split(s)
         n, width = self.primaries, 2 * DAMPING_REACH + 1
         if n <= width:

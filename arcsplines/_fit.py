@@ -225,6 +225,31 @@ def _fit_open_piece(points, tol, settings) -> FitResult:
     return _evolve(sub, family, s, tol, started, False, settings, full=points)
 
 
+def _merge_refit(field, stopping, settings, data, tol, steps):
+    """The refit of :func:`~arcsplines._merge.polish_merges`: ``refit(family, s, equality,
+    frozen) -> (family, s)`` evolves ``s`` against ``data`` with the constraints as rows
+    of weight :data:`~arcsplines._merge.MERGE_WEIGHT` (at most :data:`MERGE_STEPS`
+    steps, the fit's step control), then polishes it (``steps`` linear programs) with
+    them as equalities; the ``frozen`` parameters stay."""
+    def refit(family, start, equality, frozen):
+        def rows(fam, state):
+            c, g = equality(fam, state)
+            return g, -c, MERGE_WEIGHT
+
+        merge_field = field.replace(family=family, data=data, frozen=frozen,
+                                    regularizers=tuple(field.regularizers) + (rows,))
+        evolved = evolution.evolve(merge_field, start,
+                                   stopping=dataclasses.replace(stopping, max_steps=MERGE_STEPS),
+                                   max_move=settings.get("max_move"),
+                                   line_search=settings.get("line_search", False),
+                                   adaptive_damping=settings.get("adaptive_damping", False))
+        fam = evolved.family
+        s_new = evolution.minimax_polish(fam, evolved.s, data, steps, target=tol, frozen=frozen,
+                                         equality=lambda state: equality(fam, state))[0]
+        return fam, s_new
+    return refit
+
+
 def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResult:
     """Evolve ``s`` against ``data``; where ``data`` is a subsample of ``full``, measure
     the result on ``full`` and evolve on against it if the tolerance fails there."""
@@ -252,22 +277,9 @@ def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResu
             s_merged = merge_biarcs(result.family, s_lined, kept, tol, size, fixed=lined)
         steps = settings.get("minimax_steps", 0)
         if steps:
-            def refit(family, start, equality, frozen):
-                def rows(fam, state):
-                    c, g = equality(fam, state)
-                    return g, -c, MERGE_WEIGHT
-                merge_field = field.replace(family=family, data=kept, frozen=frozen,
-                                            regularizers=tuple(field.regularizers) + (rows,))
-                budget = dataclasses.replace(stopping, max_steps=MERGE_STEPS)
-                evolved = evolution.evolve(merge_field, start, stopping=budget, line_search=True,
-                                           adaptive_damping=True)
-                fam = evolved.family
-                s_new = evolution.minimax_polish(fam, evolved.s, kept, steps, target=tol, frozen=frozen,
-                                                 equality=lambda state: equality(fam, state))[0]
-                return fam, s_new
-            family, s_merged = polish_merges(result.family, s_merged, kept, tol, size, refit)
-            if family is not result.family:
-                result.family = family
+            family, s_merged = polish_merges(result.family, s_merged, kept, tol, size,
+                                             _merge_refit(field, stopping, settings, kept, tol, steps))
+            result.family = family
         if not torch.equal(s_merged, result.s):
             result.s = s_merged
             result.t = result.family.foot_points(s_merged, data)
