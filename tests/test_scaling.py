@@ -303,3 +303,15 @@ def test_a_local_refinement_evolves_its_windows_and_holds_the_rest():
     far[40:85] = False  # the window around 60 reaches segments 51-72
     t_far = _samples(torch.nonzero(far).flatten())
     assert torch.equal(result.family.points(result.s, t_far), family.points(bent, t_far))
+
+
+@pytest.mark.slow
+def test_a_helix_of_sixteen_thousand_segments_meets_the_tolerance():
+    # issue 8's long case: 100,000 points, 4 turns per 100.  Its small arcs were damped
+    # as if they were the whole curve's size, and the fit crept, split and did not
+    # finish in 15 minutes; measured in each arc's neighbourhood it takes 3 steps.
+    data = helix_turns_points(4000, 100_000)
+    tol = 1e-3 * arcsplines.bounding_box_diameter(helix_points(100))
+    result = arcsplines.fit(data, tol=tol, warn=False)
+    assert result.converged and result.max_error <= tol
+    assert result.curve.num_segments <= 17_000 and result.steps <= 10
