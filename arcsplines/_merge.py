@@ -455,8 +455,9 @@ def polish_merges(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float, 
             d = torch.cat([d, (fam.points(state, ends) - data[[0, -1]]).norm(dim=1)])
         return float(d.max())
 
-    def moved(fam, state, merges):
-        roots = continuing_lengths(fam, state, size)
+    def moved(fam, state, merges, roots=None):
+        # ``roots``: continuing_lengths(fam, state) where the caller has them already.
+        roots = continuing_lengths(fam, state, size) if roots is None else roots
         out = state.clone()
         for i, side in merges:
             value = roots[side][i]
@@ -466,9 +467,10 @@ def polish_merges(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float, 
         return out if fam.is_valid(out) else None
 
     candidates = []
+    roots = continuing_lengths(family, s, size)  # one root search for every candidate
     for side in (0, 1):
         for i in torch.nonzero(~done).flatten().tolist():
-            trial = moved(family, s, [(i, side)])
+            trial = moved(family, s, [(i, side)], roots)
             if trial is not None:
                 error = worst(family, trial)
                 if error <= MERGE_REACH * tol:
