@@ -205,7 +205,7 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
                                                 "arcsplines.fit", warn, started, vertices))
     sub = data[index]
     family, s = spline_from_runs(_run_sequence(sub, runs), runs, closed)
-    return moved(_evolve(sub, family, s, tol, started, warn, settings, full=data))
+    return moved(_evolve(sub, family, s, tol, started, warn, settings, full=data, index=index))
 
 
 def _run_sequence(data, runs):
@@ -222,7 +222,7 @@ def _fit_open_piece(points, tol, settings) -> FitResult:
     index, runs = evolution.thinned_runs(points, tol, False, None, settings["thin_points"])
     sub = points[index]
     family, s = spline_from_runs(sub, runs, False)
-    return _evolve(sub, family, s, tol, started, False, settings, full=points)
+    return _evolve(sub, family, s, tol, started, False, settings, full=points, index=index)
 
 
 def _merge_refit(field, stopping, settings, data, tol, steps):
@@ -250,9 +250,10 @@ def _merge_refit(field, stopping, settings, data, tol, steps):
     return refit
 
 
-def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResult:
-    """Evolve ``s`` against ``data``; where ``data`` is a subsample of ``full``, measure
-    the result on ``full`` and evolve on against it if the tolerance fails there."""
+def _evolve(data, family, s, tol, started, warn, settings, full=None, index=None) -> FitResult:
+    """Evolve ``s`` against ``data``; where ``data`` is the subsample ``full[index]``,
+    measure the result on ``full`` and fit on (:func:`evolution.continue_on`) if the
+    tolerance fails there."""
     settings = dict(settings)
     settings.pop("thin_points", None)
     loss, scale = settings.pop("loss"), settings.pop("loss_scale")
@@ -286,7 +287,7 @@ def _evolve(data, family, s, tol, started, warn, settings, full=None) -> FitResu
             result.distances = (result.family.points(s_merged, result.t) - data).norm(dim=1)
     if full is not None and full.shape[0] != data.shape[0]:
         result = evolution.continue_on(field.replace(family=result.family, data=full), result,
-                                       stopping, settings)
+                                       stopping, settings, index=index)
         data = full
     return evolution.fit_result(ArcSpline(result.family, result.s), result, started, data, tol,
                                 "arcsplines.fit", warn)

@@ -444,24 +444,61 @@ def _coarsen(field: GaussNewtonField, result: EvolutionResult, stopping: Stoppin
     return result, nfe
 
 
+#: Rounds of :func:`continue_on`'s exchange: the subsample fit, where it misses some of
+#: the data, is fitted again on the subsample with the missing points added, this many
+#: times at most, before it is evolved against all the data (a 1,000,000-point helix
+#: whose subsample fit missed on all points took 48 steps on all of them: 780 s).
+EXCHANGE_ROUNDS = 3
+
+
 def continue_on(field: GaussNewtonField, result: EvolutionResult, stopping: Stopping,
-                options: dict) -> EvolutionResult:
+                options: dict, index: Optional[Tensor] = None) -> EvolutionResult:
     """A fit to a subsample, carried over to the field's data (all the points).
 
     The curve is measured against every point (foot points only: one pass).  Where the
-    criterion fails there, it is evolved and refined on against all points (no
+    criterion fails there and ``index (K,)`` (ascending indices of the subsample in the
+    field's data) is given, with the ``"max"`` criterion, the missing points join the
+    subsample (at most K of them, spread over the misses, the worst included) and the
+    curve is fitted again on that, without refinement, up to :data:`EXCHANGE_ROUNDS`
+    times: an exchange
+    whose rounds cost in proportion to the subsample, plus one pass over all points.
+    Where it still fails, the curve is evolved and refined on against all points (no
     coarsening), with the step budget that is left.  ``options`` are :func:`fit`'s
     (``refine``, ``refinement``, ...; ``coarsen`` is ignored).  The history gets a
-    record with event ``"data"`` where the data change."""
-    family, s = result.family, result.s
-    t, distances = field.measure(s, family)
-    history = list(result.history)
-    history.append(_record(history[-1].step, history[-1].tau, distances, family, event="data"))
-    met = stopping.met(family, t, distances)
-    if met or result.reason == "invalid":
-        return EvolutionResult(family, s, t, distances, history, met,
-                               "tolerance" if met else result.reason, result.nfe)
+    record with event ``"data"`` wherever the data change."""
     options = {k: v for k, v in options.items() if k != "coarsen"}
+    family, s = result.family, result.s
+    history = list(result.history)
+    nfe = result.nfe
+    exchange = index is not None and stopping.criterion == "max" and stopping.tol is not None
+    for round_ in range(EXCHANGE_ROUNDS + 1):
+        t, distances = field.measure(s, family)
+        history.append(_record(history[-1].step, history[-1].tau, distances, family, event="data"))
+        met = stopping.met(family, t, distances)
+        if met or result.reason == "invalid":
+            return EvolutionResult(family, s, t, distances, history, met,
+                                   "tolerance" if met else result.reason, nfe)
+        if not exchange or round_ == EXCHANGE_ROUNDS:
+            break
+        index = _with_misses(index, stopping.judged(distances), stopping.tol)
+        # Without refinement: misses that the subsample's topology cannot absorb (noise
+        # beyond the tolerance, a feature it missed) are settled against all the data.
+        weights = None if field.point_weights is None else field.point_weights[index]
+        result = fit(field.replace(family=family, data=field.data[index], point_weights=weights),
+                     s, stopping=stopping, history=history, **dict(options, refine=False))
+        nfe += result.nfe
+        family, s, history = result.family, result.s, result.history
     out = fit(field.replace(family=family), s, stopping=stopping, history=history, **options)
-    out.nfe += result.nfe
+    out.nfe += nfe
     return out
+
+
+def _with_misses(index: Tensor, distances: Tensor, tol: float) -> Tensor:
+    """``index (K,)`` and the points whose ``distances (M,)`` exceed ``tol``: at most K of
+    them, at equal steps through the misses in data order, and the worst; ascending."""
+    misses = torch.nonzero(distances > tol).flatten()
+    count = index.shape[0]
+    if misses.shape[0] > count:
+        step = -(-misses.shape[0] // count)
+        misses = torch.cat([misses[::step], distances.argmax().reshape(1)])
+    return torch.unique(torch.cat([index, misses.to(index.device)]))

@@ -20,7 +20,7 @@ from ._segment import (NOISE_RUN, Runs, _circle_fits, _model_deviations, _window
 __all__ = ["THIN_POINTS", "RUN_POINTS", "thinned_runs", "locate_corners"]
 
 #: A fit of more points than this starts on a subsample of about this many.
-THIN_POINTS = 2000
+THIN_POINTS = 1000
 #: ... and takes a denser one while the median run of one arc or line holds fewer points.
 RUN_POINTS = 16
 

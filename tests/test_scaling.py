@@ -13,6 +13,7 @@ import phsplines
 from arcsplines._init import initial_spline
 from evolution._segment import segment_runs
 from evolution._spatial import _FEW_PAIRS, candidate_pairs
+from evolution._thin import stride_index
 from experiments.helix import helix_points
 from experiments.paper_data import helix_turns_points
 
@@ -120,6 +121,34 @@ def test_dense_data_are_fitted_on_a_subsample_and_judged_on_every_point():
     # The count follows the curve, not the sampling: the same as from 2,000 of its points.
     sparse = arcsplines.fit(helix_points(2_000), tol=tol, warn=False)
     assert abs(result.segment_count - sparse.segment_count) <= 3
+
+
+def test_a_subsample_fit_that_misses_is_mended_on_the_subsample_and_its_misses(monkeypatch):
+    data = helix_points(30_000)
+    tol = 1e-3 * arcsplines.bounding_box_diameter(data)
+    index = stride_index(data.shape[0], 100, closed=False)
+    start = arcsplines.fit(data[index], tol=tol, warn=False)
+    family, s = start.curve.family, start.curve.s.detach()
+    field = evolution.GaussNewtonField(family, data, damping=1e-6, pin_ends=1.0)
+    _, distances = field.measure(s)
+    assert start.converged and float(distances.max()) > tol  # the case: a miss between samples
+    sizes = []
+    evaluate = evolution.GaussNewtonField.evaluate
+    monkeypatch.setattr(evolution.GaussNewtonField, "evaluate",
+                        lambda self, state: sizes.append(self.data.shape[0]) or evaluate(self, state))
+    stopping = evolution.Stopping(tol, max_steps=200)
+    t_sub, d_sub = field.measure(s, index=index)
+    subsample = evolution.EvolutionResult(family, s, t_sub, d_sub, list(start.history), True,
+                                          "tolerance", start.nfe)
+    out = evolution.continue_on(field, subsample, stopping,
+                                dict(minimax_steps=3, max_move=50 * tol), index=index)
+    assert out.converged and out.distances.shape == (30_000,)
+    # Judged on every point, independently; the steps ran on the subsample and its misses.
+    measured = (out.family.points(out.s, out.family.foot_points(out.s, data, exhaustive=True))
+                - data).norm(dim=1)
+    assert float(measured.max()) <= tol
+    assert sizes and max(sizes) < 2 * index.shape[0]
+    assert sum(r.event == "data" for r in out.history) >= 2
 
 
 def test_thinning_goes_denser_for_fine_features_and_not_for_noise():
