@@ -79,7 +79,7 @@ def _splprep_seconds(data: torch.Tensor, tol: float) -> float:
 def _row(result, tol, seconds=None) -> dict:
     return dict(seconds=result.seconds if seconds is None else seconds, steps=result.steps,
                 nfe=result.nfe, segments=result.curve.num_segments, max_error_tol=result.max_error / tol,
-                converged=result.converged, reason=result.reason)
+                stray_tol=result.stray / tol, converged=result.converged, reason=result.reason)
 
 
 def run_case(spec: str) -> dict:
@@ -158,7 +158,7 @@ def main(argv=None):
     pick = 1 if args.quick else 0
     table = {}
     print(f"{'case':22s} {'points':>8s} {'segs':>6s} {'pieces':>6s} {'steps':>5s} {'nfe':>4s} {'time/s':>8s} "
-          f"{'peak GiB':>8s} {'max/tol':>7s} {'ref/s':>7s} {'ref/ours':>8s} {'splprep/s':>9s} {'ours/splprep':>12s}  target")
+          f"{'peak GiB':>8s} {'max/tol':>7s} {'stray/tol':>9s} {'ref/s':>7s} {'ref/ours':>8s} {'splprep/s':>9s} {'ours/splprep':>12s}  target")
     for series, sizes in SIZES.items():
         if series not in args.series:
             continue
@@ -207,7 +207,8 @@ def _line(key, row) -> str:
     error = row.get("max_error_tol", row.get("max_error"))
     return (f"{key:22s} {row['points']:>8d} {row['segments']:>6d} {_fmt(row.get('pieces'), '>6d')} "
             f"{row['steps']:>5d} {row['nfe']:>4d} {row['seconds']:>8.3f} {row['peak_gib']:>8.2f} "
-            f"{_fmt(error, '>7.3f')} {_fmt(row.get('reference_seconds'), '>7.2f')} "
+            f"{_fmt(error, '>7.3f')} {_fmt(row.get('stray_tol'), '>9.2f')} "
+            f"{_fmt(row.get('reference_seconds'), '>7.2f')} "
             f"{_fmt(row.get('reference_ratio'), '>8.1f')} {_fmt(row.get('splprep_seconds'), '>9.4f')} "
             f"{_fmt(row.get('splprep_ratio'), '>12.1f')}  {target}"
             + ("" if row["converged"] else f"  [{row['reason']}]"))

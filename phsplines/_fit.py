@@ -9,8 +9,9 @@ from typing import Callable, Optional, Union
 import torch
 from torch import Tensor
 
-from evolution import (EXPLICIT, FitResult, GaussNewtonField, SegmentStats, Stopping, as_points,
-                       extent, fit_result, fit_with_corners, segment_runs)
+from evolution import (EXPLICIT, EvolutionResult, FitResult, GaussNewtonField, SegmentStats,
+                       Stopping, as_points, continue_on, extent, fit_result, fit_with_corners,
+                       segment_runs)
 from evolution import fit as evolution_fit
 from evolution import OUTLIER_REACH, fit_robust, warn_if_below_resolution
 from evolution._robust import check_loss
@@ -189,6 +190,10 @@ def _refined_tangent(data: Tensor, family: PHSplineFamily, threshold: float) -> 
 #: the curve again, so the search for the knots runs on at most this many points.
 SEARCH_POINTS = 1000
 
+#: A fit of a given topology on more points than ``max(search_points, SPAN_POINTS ×
+#: spans)`` runs on that many first (equal chord-length steps), then on all points.
+SPAN_POINTS = 20
+
 #: Default ``tol`` for placing the knots of a shape-driven start when ``fit`` gets no
 #: tolerance: a fraction of :func:`evolution.extent`, as ``arcsplines.fit``'s default tol.
 DEFAULT_SHAPE_TOL = 1e-3
@@ -251,9 +256,12 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         search_points: with more points than this, a shape-driven fit with removal
             first finds its knots on this many of the points (equal chord-length steps;
             each removal trial re-evolves the curve, which costs in proportion to the
-            points), then evolves that curve on all points, inserting knots where the
-            tolerance still fails (history event ``"resample"`` marks the switch);
-            ``None``: always on all points.
+            points); a fit of a given topology with ``tol`` (criterion ``"max"``, loss
+            ``"l2"``, no ``schedule``) first evolves on ``max(search_points, 20 × spans)``
+            of them.  The curve is then measured on all points and, where it misses, fitted
+            again on the subsample with the missing points added, and if need be evolved
+            and refined on all points (:func:`evolution.continue_on`; history event
+            ``"data"`` where the points change); ``None``: always on all points.
         length: ``L_e`` of the length term (29) with weight ``length_weight`` (``None``: off).
         tikhonov: ``ω_R`` of ``|ṡ|²`` in raw parameters (0: off).
         normal_weight, end_weight: ω⊥ and ω_v.
@@ -382,16 +390,29 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
     refining = refine and tol is not None
     coarsen = bool(coarsen) and tol is not None
     m = data.shape[0]
+    staged = dict(order=order, initial=initial, refinement=refinement, coarsen=coarsen,
+                  minimax_rounds=minimax_rounds, coarsen_steps=coarsen_steps, length=length,
+                  length_weight=length_weight, tikhonov=tikhonov, normal_weight=normal_weight,
+                  end_weight=end_weight, pin_ends=pin_ends, damping=damping, max_move=max_move,
+                  method=method, criterion=criterion, max_steps=max_steps, stall=stall,
+                  loss=loss, loss_scale=loss_scale, warn=warn, started=started, name=name,
+                  **evolve_options)
     if (shaped and refining and coarsen and search_points is not None and m > search_points
             and schedule is None):
-        return _fit_searched(data, tol, int(search_points), dict(
-            order=order, initial=initial, refinement=refinement, coarsen=coarsen,
-            minimax_rounds=minimax_rounds, coarsen_steps=coarsen_steps, length=length,
-            length_weight=length_weight, tikhonov=tikhonov, normal_weight=normal_weight,
-            end_weight=end_weight, pin_ends=pin_ends, damping=damping, max_move=max_move,
-            method=method, criterion=criterion, max_steps=max_steps, stall=stall,
-            loss=loss, loss_scale=loss_scale, warn=warn, started=started, name=name,
-            **evolve_options))
+        return _fit_searched(data, tol, int(search_points), staged)
+    if not shaped and refining and search_points is not None and schedule is None \
+            and criterion == "max" and loss == "l2":
+        # A given topology is evolved on a subsample first, SPAN_POINTS a span at least:
+        # each step costs in proportion to the points (10,000 points from the paper's
+        # straight line: 80 steps of 0.26 s on all of them).
+        spans = (initial.family if isinstance(initial, PHSpline)
+                 else PHSplineFamily(order, knots, segments=2 if segments is None else segments)).num_segments
+        count = max(int(search_points), SPAN_POINTS * spans)
+        if m > count:
+            index = subsample(data, count)
+            first = _fit_piece(data[index], tol, segments=segments, knots=knots, search_points=None,
+                               **dict(staged, warn=False))
+            return _carry_over(data, tol, index, first, staged)
     if shaped:
         knot_tol = tol if tol is not None else DEFAULT_SHAPE_TOL * size
         family = PHSplineFamily(order, shape_knots(data, knot_tol, order))
@@ -448,31 +469,39 @@ def subsample(data: Tensor, count: int) -> Tensor:
 
 def _fit_searched(data: Tensor, tol: float, count: int, options: dict) -> FitResult:
     """A shape-driven fit whose knots are found on ``count`` of the points
-    (:func:`subsample`), then evolved on all of them: knot insertion (``refinement``)
-    where the tolerance fails there, no removal.  ``history`` holds both stages, steps
-    counted on; the first record of the second has event ``"resample"``."""
+    (:func:`subsample`), then carried over to all of them (:func:`_carry_over`)."""
+    index = subsample(data, count)
+    first = _fit_piece(data[index], tol, warn=False, started=options["started"],
+                       name=options["name"], search_points=None,
+                       **{k: v for k, v in options.items() if k not in ("started", "name", "warn")})
+    return _carry_over(data, tol, index, first, options)
+
+
+def _carry_over(data: Tensor, tol: float, index: Tensor, first: FitResult,
+                options: dict) -> FitResult:
+    """The fit ``first`` of ``data[index]`` carried over to all of ``data``
+    (:func:`evolution.continue_on`: measured on every point, and where it misses, fitted
+    again on the subsample with the misses added, then if need be evolved and refined
+    on all points, no removal).  ``history`` holds both stages, steps counted on; the
+    records where the data change have event ``"data"``."""
+    options = dict(options)
     started, name, warn = options.pop("started"), options.pop("name"), options.pop("warn")
-    first = _fit_piece(data[subsample(data, count)], tol, warn=False, started=started,
-                       name=name, search_points=None, **options)
     size = extent(data)
-    field, extra = _field(data, first.curve.family, size, options["length"],
-                          options["length_weight"], options["tikhonov"], options["damping"],
-                          options["normal_weight"], options["end_weight"], options["pin_ends"],
-                          options["max_move"], options["loss"], options["loss_scale"])
+    family, s = first.curve.family, first.curve.s.detach()
+    field, extra = _field(data, family, size, options["length"], options["length_weight"],
+                          options["tikhonov"], options["damping"], options["normal_weight"],
+                          options["end_weight"], options["pin_ends"], options["max_move"],
+                          options["loss"], options["loss_scale"])
     engine = {k: v for k, v in options.items() if k not in _PIECE_ONLY}
     stopping = Stopping(tol, criterion=options["criterion"], stall=options["stall"],
-                        max_steps=max(0, options["max_steps"] - first.steps),
+                        max_steps=options["max_steps"],
                         outlier_distance=options["loss_scale"] if options["loss"] != "l2" else None)
-    result = evolution_fit(field, first.curve.s.detach(), stopping=stopping, refine=True,
-                           refinement=options["refinement"], coarsen=False,
-                           minimax_rounds=int(options["minimax_rounds"]), **extra, **engine)
-    last = first.history[-1] if first.history else None
-    offset, tau = (last.step, last.tau) if last is not None else (0, 0.0)
-    later = [replace(rec, step=rec.step + offset, tau=rec.tau + tau) for rec in result.history]
-    if later:
-        later[0] = replace(later[0], event="resample")
-    result.history = list(first.history) + later
-    result.nfe += first.nfe
+    t, distances = field.measure(s, index=index)
+    evolved = EvolutionResult(family, s, t, distances, list(first.history), first.converged,
+                              first.reason, first.nfe)
+    result = continue_on(field, evolved, stopping, dict(
+        refine=True, refinement=options["refinement"],
+        minimax_rounds=int(options["minimax_rounds"]), **extra, **engine), index=index)
     return fit_result(PHSpline(result.family, result.s), result, started, data, tol, name, warn)
 
 

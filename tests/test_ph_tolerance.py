@@ -139,7 +139,23 @@ def test_span_count_does_not_follow_the_number_of_points(name, rel):
         check_fit(result, data, tol)
         counts.append(result.curve.num_segments)
     assert max(counts) - min(counts) <= 2, counts
-    assert any(r.event == "resample" for r in fitted(name, 2400, rel)[0].history)
+    assert any(r.event == "data" for r in fitted(name, 2400, rel)[0].history)
+
+
+def test_a_given_topology_on_many_points_is_evolved_on_a_subsample_first(monkeypatch):
+    from evolution import GaussNewtonField
+    from experiments.ph_examples import winding_curve
+    data = winding_curve(6000)
+    tol = 1e-3 * extent(data)
+    sizes = []
+    evaluate = GaussNewtonField.evaluate
+    monkeypatch.setattr(GaussNewtonField, "evaluate",
+                        lambda self, state: sizes.append(self.data.shape[0]) or evaluate(self, state))
+    result = phsplines.fit(data, segments=6, tol=tol, warn=False)
+    check_fit(result, data, tol)  # judged on every point
+    # The steps ran on 1,000 of the 6,000 points (and the misses they add).
+    assert result.steps >= 3 and sizes and max(sizes) < 2000
+    assert any(r.event == "data" for r in result.history)
 
 
 def test_knot_removal_keeps_the_tolerance_and_removes_spans():
