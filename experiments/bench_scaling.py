@@ -19,7 +19,9 @@ reference path (``reference=True``: every segment tested for every foot point, d
 normal equations, all points throughout), and always by one call of
 ``scipy.interpolate.splprep`` (cubic, smoothing ``s = M (tol/2)^2``: what a smoothing
 spline costs on the same points; its error is not searched for).  Ratios are of wall
-times in the same process.  Slopes are least-squares fits of log time on log size.
+times in the same process.  Slopes are least-squares fits of log time on log size.  A
+target counts as met where time, memory and ratio are within it and the curve stays
+within :data:`STRAY_LIMIT` tolerances of the data polyline (``stray/tol``).
 
     python -m experiments.bench_scaling [--quick] [--out results] [--series points segments ph]
         [--timeout seconds-per-case]
@@ -54,6 +56,12 @@ TARGETS = {
     "segments:100000": (60.0, None), "ph:example1": (0.1, None), "ph:line:10000": (2.0, None),
     "ph:tangent:10000": (2.0, None),
 }
+#: ... and case -> the most ``splprep`` time it may take, as a ratio.
+RATIO_TARGETS = {"points:10000": 10.0}
+#: A target counts as met only by a fit whose curve stays within this many tolerances
+#: of the data polyline (``FitResult.stray``): a loop between two data points meets the
+#: tolerance on every point, and is no fit of them.
+STRAY_LIMIT = 3.0
 
 
 def _helix_case(series: str, n: int):
@@ -176,7 +184,12 @@ def main(argv=None):
             target = TARGETS.get(key)
             if target and "failed" not in row:
                 row["target_seconds"], row["target_gib"] = target
-                row["target_met"] = row["seconds"] <= target[0] and (target[1] is None or row["peak_gib"] <= target[1])
+                row["target_met"] = (row["seconds"] <= target[0]
+                                     and (target[1] is None or row["peak_gib"] <= target[1])
+                                     and row.get("stray_tol", 0.0) <= STRAY_LIMIT)
+                if key in RATIO_TARGETS:
+                    row["target_ratio"] = RATIO_TARGETS[key]
+                    row["target_met"] = row["target_met"] and row.get("splprep_ratio", math.inf) <= RATIO_TARGETS[key]
             table[key] = row
             print(_line(key, row), flush=True)
     fits = {}
@@ -203,7 +216,9 @@ def _line(key, row) -> str:
     target = ""
     if "target_met" in row:
         target = ("met" if row["target_met"] else "MISSED") + f" (≤ {row['target_seconds']:g} s"
-        target += f", ≤ {row['target_gib']:g} GiB)" if row["target_gib"] else ")"
+        target += f", ≤ {row['target_gib']:g} GiB" if row["target_gib"] else ""
+        target += f", ≤ {row['target_ratio']:g}× splprep" if row.get("target_ratio") else ""
+        target += f", stray ≤ {STRAY_LIMIT:g} tol)"
     error = row.get("max_error_tol", row.get("max_error"))
     return (f"{key:22s} {row['points']:>8d} {row['segments']:>6d} {_fmt(row.get('pieces'), '>6d')} "
             f"{row['steps']:>5d} {row['nfe']:>4d} {row['seconds']:>8.3f} {row['peak_gib']:>8.2f} "
