@@ -460,9 +460,8 @@ def continue_on(field: GaussNewtonField, result: EvolutionResult, stopping: Stop
     field's data) is given, with the ``"max"`` criterion, the missing points join the
     subsample (at most K of them, spread over the misses, the worst included) and the
     curve is fitted again on that, without refinement, up to :data:`EXCHANGE_ROUNDS`
-    times: an exchange
-    whose rounds cost in proportion to the subsample, plus one pass over all points.
-    Where it still fails, the curve is evolved and refined on against all points (no
+    times: an exchange whose rounds cost in proportion to the subsample, plus one pass
+    over all points.  Where it still fails, the curve is evolved and refined on against all points (no
     coarsening), with the step budget that is left.  ``options`` are :func:`fit`'s
     (``refine``, ``refinement``, ...; ``coarsen`` is ignored).  The history gets a
     record with event ``"data"`` wherever the data change."""
