@@ -21,8 +21,10 @@ __all__ = ["THIN_POINTS", "RUN_POINTS", "thinned_runs", "locate_corners"]
 
 #: A fit of more points than this starts on a subsample of about this many.
 THIN_POINTS = 1000
-#: ... and takes a denser one while the median run of one arc or line holds fewer points.
-RUN_POINTS = 16
+#: ... and takes a denser one while the median run of one arc or line holds fewer points
+#: (16 let a 1,000-point subsample of a traced outline's 2,072 or 10,000 points miss a
+#: corner between runs of 17 points: 316 and 479 pieces, the tolerance missed).
+RUN_POINTS = 32
 
 
 #: The data between subsample points follow its circles where their deviation
