@@ -398,25 +398,20 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
                   **evolve_options)
     if (shaped and refining and coarsen and search_points is not None and m > search_points
             and schedule is None):
-        return _fit_searched(data, tol, int(search_points), staged)
-    if not shaped and refining and search_points is not None and schedule is None \
-            and criterion == "max" and loss == "l2":
+        return _fit_subsampled(data, tol, int(search_points), staged)
+    if not shaped:
+        family = initial.family if isinstance(initial, PHSpline) else \
+            PHSplineFamily(order, knots, segments=2 if segments is None else segments)
         # A given topology is evolved on a subsample first, SPAN_POINTS a span at least:
         # each step costs in proportion to the points (10,000 points from the paper's
         # straight line: 80 steps of 0.26 s on all of them).
-        spans = (initial.family if isinstance(initial, PHSpline)
-                 else PHSplineFamily(order, knots, segments=2 if segments is None else segments)).num_segments
-        count = max(int(search_points), SPAN_POINTS * spans)
-        if m > count:
-            index = subsample(data, count)
-            first = _fit_piece(data[index], tol, segments=segments, knots=knots, search_points=None,
-                               **dict(staged, warn=False))
-            return _carry_over(data, tol, index, first, staged)
-    if shaped:
+        count = max(int(search_points or 0), SPAN_POINTS * family.num_segments)
+        if (refining and search_points is not None and schedule is None and criterion == "max"
+                and loss == "l2" and m > count):
+            return _fit_subsampled(data, tol, count, staged, segments=segments, knots=knots)
+    else:
         knot_tol = tol if tol is not None else DEFAULT_SHAPE_TOL * size
         family = PHSplineFamily(order, shape_knots(data, knot_tol, order))
-    elif not isinstance(initial, PHSpline):
-        family = PHSplineFamily(order, knots, segments=2 if segments is None else segments)
     if isinstance(initial, PHSpline):
         curve0 = initial
     elif initial == "tangent":
@@ -466,13 +461,13 @@ def subsample(data: Tensor, count: int) -> Tensor:
     return torch.unique(torch.cat([ends, idx]))
 
 
-def _fit_searched(data: Tensor, tol: float, count: int, options: dict) -> FitResult:
-    """A shape-driven fit whose knots are found on ``count`` of the points
-    (:func:`subsample`), then carried over to all of them (:func:`_carry_over`)."""
+def _fit_subsampled(data: Tensor, tol: float, count: int, options: dict,
+                    **topology) -> FitResult:
+    """A fit of ``count`` of the points (:func:`subsample`), carried over to all of them
+    (:func:`_carry_over`): a shape-driven fit, whose knots are found there, or one of the
+    given ``topology`` (``segments``, ``knots``) with ``options`` (``_fit_piece``'s)."""
     index = subsample(data, count)
-    first = _fit_piece(data[index], tol, warn=False, started=options["started"],
-                       name=options["name"], search_points=None,
-                       **{k: v for k, v in options.items() if k not in ("started", "name", "warn")})
+    first = _fit_piece(data[index], tol, search_points=None, **topology, **dict(options, warn=False))
     return _carry_over(data, tol, index, first, options)
 
 
