@@ -25,7 +25,10 @@ __all__ = ["STRAIGHT_SAGITTA", "continuing_lengths", "merge_biarcs", "polish_mer
 #: root next to the current ℓ may have invalid biarcs a coarse step beyond it: ℓ̂ < 0).
 _GRID = torch.unique(torch.cat([2.0 ** torch.linspace(-10, 10, 201),
                                 2.0 ** torch.linspace(-0.1, 0.1, 41)]))
-_BISECTIONS = 60
+#: Steps of the bracketed root search (it ends sooner, once every root is found).
+_ROOT_STEPS = 60
+#: ... and a bisection where this many steps did not halve the bracket.
+_SAFEGUARD = 3
 
 #: Arcs that lie within this fraction of the tolerance of their chords are made exact
 #: lines where the tolerance still holds (a straight run is a line, not an arc of radius
@@ -34,16 +37,20 @@ STRAIGHT_SAGITTA = 0.3
 
 
 def _signed_offset(p: Tensor, centre: Tensor, radius: Tensor, normal: Tensor, line_point: Tensor,
-                   line_dir: Tensor, is_line: Tensor) -> Tensor:
+                   line_dir: Tensor, is_line: Tensor, in_plane: bool = False) -> Tensor:
     """Signed distance of ``p (..., d)`` from a circle (``|p − c| − r`` in its plane, and
     out of it) or a line; in space the out-of-plane part makes it never cross zero
-    where the point leaves the plane, which is what we want: no merge there."""
+    where the point leaves the plane, which is what we want: no merge there.  With
+    ``in_plane``, only the in-plane part of a circle's (continuous, of the same sign)."""
     rel = p - centre
     if p.shape[-1] == 3:
         off = geo._dot(rel, normal)
         rel = rel - off[..., None] * normal
         radial = rel.norm(dim=-1) - radius
-        circle = torch.sign(radial) * torch.sqrt(radial ** 2 + off ** 2)
+        # A radial offset of exactly zero counts as +, not 0, which would hide the
+        # out-of-plane part: a joint beside the plane is no continuation.
+        sign = torch.where(radial < 0, -1.0, 1.0).to(radial)
+        circle = radial if in_plane else sign * torch.sqrt(radial ** 2 + off ** 2)
         rel_l = p - line_point
         across = rel_l - geo._dot(rel_l, line_dir)[..., None] * line_dir
         line = across.norm(dim=-1)
@@ -76,14 +83,17 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
     def expand(x, shape):
         return x.reshape(x.shape[0], *([1] * (len(shape) - 1)), *x.shape[1:]).expand(*shape, *x.shape[1:])
 
-    def g(lengths):
+    def g(lengths, in_plane=False):
         shape = lengths.shape
         args = [expand(x, shape) for x in ends]
         _, joint, _, lhat, w1, w2 = geo.biarc_controls(*args, lengths)
         ok = (lhat > 0) & (w1 > MIN_WEIGHT) & (w2 > MIN_WEIGHT) & torch.isfinite(lhat)
-        return _signed_offset(joint, *(expand(x, shape) for x in circ)), ok
+        return _signed_offset(joint, *(expand(x, shape) for x in circ), in_plane=in_plane), ok
 
-    values, ok = g(grid)
+    # The search follows the in-plane offset, which is continuous, and has the signs of
+    # the signed distance; in space that jumps where the joint passes the circle out of
+    # its plane, and the residual test at the end rejects such a crossing.
+    values, ok = g(grid, in_plane=True)
     change = (torch.sign(values[:, :-1]) * torch.sign(values[:, 1:]) <= 0) & ok[:, :-1] & ok[:, 1:]
     # The root nearest the current ℓ (factor 1 of the grid).
     centre_index = int((_GRID - 1).abs().argmin())
@@ -93,18 +103,46 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
     found = distance.gather(1, best[:, None])[:, 0] < 10 ** 6
     lo = grid.gather(1, best[:, None])[:, 0]
     hi = grid.gather(1, (best + 1)[:, None])[:, 0]
-    g_lo = g(lo)[0]
-    for _ in range(_BISECTIONS):
-        mid_l = 0.5 * (lo + hi)
-        g_mid = g(mid_l)[0]
-        same = torch.sign(g_mid) == torch.sign(g_lo)
-        lo = torch.where(same, mid_l, lo)
-        g_lo = torch.where(same, g_mid, g_lo)
-        hi = torch.where(same, hi, mid_l)
-    root = 0.5 * (lo + hi)
+    root = _bracketed_root(lambda x: g(x, in_plane=True)[0], lo, hi, values.gather(1, best[:, None])[:, 0],
+                           values.gather(1, (best + 1)[:, None])[:, 0], found, 1e-13 * size)
     residual, valid = g(root)
     good = found & valid & (residual.abs() <= 1e-10 * size)
     return torch.where(good, root, torch.full_like(root, float("nan")))
+
+
+def _bracketed_root(f, lo: Tensor, hi: Tensor, f_lo: Tensor, f_hi: Tensor, wanted: Tensor,
+                    accuracy: float) -> Tensor:
+    """Roots ``(B,)`` of ``f`` (batched: ``(B,) -> (B,)``) in brackets ``[lo, hi]`` with
+    values ``f_lo, f_hi`` of opposite sign where ``wanted`` (all ``(B,)``; the other rows
+    give whatever).  The Illinois variant of regula falsi converges superlinearly where
+    bisection gains one bit a call, and the calls are the cost; a bisection is taken
+    instead where two steps did not halve the bracket (a jump in ``f``).  It stops once
+    every wanted row has ``|f| <= accuracy`` or a bracket a few ulps wide, and returns
+    each row's point of least ``|f|``."""
+    side = torch.zeros_like(lo)                    # the end that moved last: -1 lo, +1 hi
+    widths = [2 * (hi - lo).abs()] * _SAFEGUARD
+    best, f_best = torch.where(f_lo.abs() <= f_hi.abs(), lo, hi), torch.minimum(f_lo.abs(), f_hi.abs())
+    for _ in range(_ROOT_STEPS):
+        width = (hi - lo).abs()
+        secant = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        inside = torch.isfinite(secant) & (secant > torch.minimum(lo, hi)) & (secant < torch.maximum(lo, hi))
+        x = torch.where(inside & (width <= 0.5 * widths[0]), secant, 0.5 * (lo + hi))
+        widths = widths[1:] + [width]
+        f_x = f(x)
+        closer = f_x.abs() < f_best
+        best, f_best = torch.where(closer, x, best), torch.where(closer, f_x.abs(), f_best)
+        keep_lo = torch.sign(f_x) == torch.sign(f_lo)
+        # The end that stays twice running has its value halved, so that the next
+        # estimate crosses the root and the bracket closes from both sides.
+        f_hi = torch.where(keep_lo & (side < 0), 0.5 * f_hi, f_hi)
+        f_lo = torch.where(~keep_lo & (side > 0), 0.5 * f_lo, f_lo)
+        lo, f_lo = torch.where(keep_lo, x, lo), torch.where(keep_lo, f_x, f_lo)
+        hi, f_hi = torch.where(keep_lo, hi, x), torch.where(keep_lo, f_hi, f_x)
+        side = torch.where(keep_lo, -1.0, 1.0).to(lo)
+        narrow = (hi - lo).abs() <= 4 * torch.finfo(lo.dtype).eps * torch.maximum(lo.abs(), hi.abs())
+        if bool(((f_best <= accuracy) | narrow | ~torch.isfinite(f_x) | ~wanted).all()):
+            break
+    return best
 
 
 def _primary_circles(family: ArcSplineFamily, s: Tensor):

@@ -532,3 +532,54 @@ def test_merges_fitted_under_constraints_reach_the_greedy_count():
     result = arcsplines.fit(data, tol=shape.tol)
     assert len(result.pieces()) <= 9 < result.curve.num_segments
     check_fit(result, data, shape.tol)
+
+
+def _circle_through(p0: torch.Tensor, p1: torch.Tensor, p2: torch.Tensor):
+    """Centre, radius and unit normal of the circle through three points ``(3,)``."""
+    u, v = p1 - p0, p2 - p0
+    n = torch.linalg.cross(u, v)
+    centre = p0 + (torch.linalg.cross(n, u) * (v @ v) + torch.linalg.cross(v, n) * (u @ u)) / (2 * (n @ n))
+    return centre, (p0 - centre).norm(), n / n.norm()
+
+
+@pytest.mark.parametrize("planar", [True, False], ids=["planar-in-space", "helix"])
+def test_continuing_lengths_put_the_joint_on_the_neighbours_circle_in_space(planar):
+    # Each ℓ the root search returns must put the biarc's joint on the primary arc's
+    # circle (a true distance in space, out of the circle's plane included): on a
+    # helix, a crossing of the circle beside its plane is no root (one once passed,
+    # where the in-plane offset rounded to exactly zero); on a planar curve set in
+    # space the continuations are found.
+    from arcsplines._merge import continuing_lengths
+    if planar:
+        shape = shapes.TOOLPATH_SHAPES["ellipse"]
+        flat = shape.points()
+        rotation = torch.linalg.qr(torch.randn(3, 3, dtype=F64, generator=torch.Generator().manual_seed(1)))[0]
+        data, tol = torch.cat([flat, torch.zeros(flat.shape[0], 1, dtype=F64)], 1) @ rotation.T, shape.tol
+    else:
+        from experiments.helix import helix_points
+        data = helix_points(3000)
+        tol = 1e-3 * arcsplines.bounding_box_diameter(data)
+    curve = arcsplines.fit(data, tol=tol, merge=False, warn=False).curve
+    family, s = curve.family, curve.s.detach()
+    size = arcsplines.bounding_box_diameter(data)
+    before, after = continuing_lengths(family, s, size)
+    nb = family.num_biarcs
+    ell_index = family.primary_offsets()[:nb] + family.q
+    found = 0
+    for i in range(nb):
+        for root, primary, joint_of in ((before[i], i, lambda c: c.b[3 * i + 1]),
+                                        (after[i], (i + 1) % family.primaries, lambda c: c.a[3 * i + 2])):
+            if torch.isnan(root):
+                continue
+            found += 1
+            moved = s.clone()
+            moved[ell_index[i]] = root
+            ctl = family.controls(moved)
+            seg = 3 * primary
+            mid = ArcSpline(family, moved)(torch.tensor([seg + 0.5], dtype=F64))[0].detach()
+            centre, radius, normal = _circle_through(ctl.a[seg], mid, ctl.b[seg])
+            rel = joint_of(ctl) - centre
+            off = rel @ normal
+            distance = torch.hypot((rel - off * normal).norm() - radius, off)
+            assert float(distance) <= 1e-9 * size
+    assert (found > 0) == planar
