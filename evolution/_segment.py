@@ -116,8 +116,17 @@ class Runs:
 
 
 # ----------------------------------------------------------------- circle fits
+def _row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``Σ_k a[..., k] b[..., k]`` over a short last axis (d = 2 or 3), coordinate by
+    coordinate: numpy's reduction over so short a last axis is several times slower."""
+    out = a[..., 0] * b[..., 0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., k] * b[..., k]
+    return out
+
+
 def _row_norms(a: np.ndarray) -> np.ndarray:
-    return np.sqrt((a * a).sum(-1))
+    return np.sqrt(_row_dot(a, a))
 
 
 def _windows(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray):
@@ -229,7 +238,7 @@ def _circle_fits(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line
     line = (count < 3) | (line_max <= np.maximum(line_tol, 1e-13 * scale))
     x = uv / scale[:, None, None]
     design = np.concatenate([x, np.ones((count_b, width, 1))], 2) * w[..., None]
-    sol = _least_squares(design, -(x * x).sum(2) * w, mask, ~line)
+    sol = _least_squares(design, -_row_dot(x, x) * w, mask, ~line)
     centre = -0.5 * sol[:, :2]
     radius2 = (centre * centre).sum(1) - sol[:, 2]
     line |= ~(radius2 > 0) | ~np.isfinite(radius2)
@@ -245,7 +254,9 @@ def _circle_fits(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line
         moving &= np.isfinite(step).all(1)
         step = np.where(moving[:, None], step, 0.0)
         centre, radius = centre + step[:, :2], radius + step[:, 2]
-        moving &= np.abs(step).max(1) >= 1e-13
+        # Gauss–Newton converges quadratically: after a step of 1e-8 (of the run's
+        # size) the circle is exact to rounding, and a further step changes nothing.
+        moving &= np.abs(step).max(1) >= 1e-8
     radius = np.abs(radius)
     in_plane = np.abs(_row_norms(x - centre[:, None]) - radius[:, None]) * scale[:, None]
     circle_dev = np.sqrt(in_plane ** 2 + off_plane ** 2) * w
@@ -289,8 +300,8 @@ def _turning(rel: np.ndarray, normal: np.ndarray) -> np.ndarray:
     if rel.shape[2] == 2:
         cross = normal[:, :1] * (rel[:, :-1, 0] * rel[:, 1:, 1] - rel[:, :-1, 1] * rel[:, 1:, 0])
     else:
-        cross = (np.cross(rel[:, :-1], rel[:, 1:]) * normal[:, None]).sum(2)
-    return np.arctan2(cross, (rel[:, :-1] * rel[:, 1:]).sum(2))
+        cross = _row_dot(np.cross(rel[:, :-1], rel[:, 1:]), normal[:, None])
+    return np.arctan2(cross, _row_dot(rel[:, :-1], rel[:, 1:]))
 
 
 # ------------------------------------------------------------------- the split
