@@ -23,7 +23,7 @@ from torch import Tensor
 
 from evolution import LocalJacobian, ShapeFamily
 from evolution.family import Window
-from evolution._spatial import candidate_pairs, closest_on_candidates
+from evolution._spatial import candidate_pairs, closest_on_candidates, row_dot
 
 from . import _geometry as geo
 
@@ -335,7 +335,7 @@ class ArcSplineFamily(ShapeFamily):
         def solve(point, seg):
             u = geo.closest_parameter(data[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
             gap = geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u) - data[point]
-            return seg.to(data.dtype) + u, (gap * gap).sum(-1)
+            return seg.to(data.dtype) + u, row_dot(gap, gap)
 
         return closest_on_candidates(data, point, seg, lo, hi, solve)
 

@@ -11,11 +11,12 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from evolution._spatial import row_dot
+
 _TINY = 1e-300
 
-
-def _dot(x: Tensor, y: Tensor) -> Tensor:
-    return (x * y).sum(-1)
+#: Dot products over the last axis (torch's own reduction over so short an axis is slow).
+_dot = row_dot
 
 
 def _unit(x: Tensor) -> Tensor:

@@ -10,6 +10,7 @@ from torch import Tensor, nn
 
 from ._normal import solve_normal_equations
 from ._robust import check_loss, loss_values, loss_weights
+from ._spatial import row_dot
 from .family import ShapeFamily
 
 __all__ = ["FieldEvaluation", "GaussNewtonField", "Regularizer"]
@@ -181,7 +182,7 @@ class GaussNewtonField(nn.Module):
 
         jac = family.jacobian(s, t)
         normal_jac = jac.values - unit[:, :, None] * torch.einsum("md,mdb->mb", unit, jac.values)[:, None, :]
-        normal_res = residuals - unit * (unit * residuals).sum(1, keepdim=True)
+        normal_res = residuals - unit * row_dot(unit, residuals)[:, None]
         rows = jac.with_values(root[:, None, None] * normal_jac)
         extra = [reg(family, s) for reg in self.regularizers]
         scale = family.damping_scale(s)

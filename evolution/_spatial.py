@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["candidate_pairs", "closest_on_candidates", "first_minimum"]
+__all__ = ["candidate_pairs", "closest_on_candidates", "first_minimum", "row_dot"]
 
 #: A box or query meeting more cells than this per axis goes to the exhaustive path.
 _MAX_CELLS_PER_AXIS = 4
@@ -23,17 +23,57 @@ _MAX_CELLS_PER_AXIS = 4
 _PAIR_BUDGET = 1 << 22
 _QUERY_CHUNK = 1 << 16
 #: Up to this many (query × box) pairs, testing all of them beats building a grid.
-_FEW_PAIRS = 1 << 16
+_FEW_PAIRS = 1 << 18
 #: Upper bounds are compared with this relative slack (and at least a thousand rounding
 #: units), so rounding never prunes the segment that holds the minimum.
 _UPPER_SLACK = 1e-9
 #: Up to this many candidate pairs, all are solved in one call (small fits are call-bound).
 _ONE_SOLVE = 1 << 10
+#: From this many products on, :func:`row_dot` adds the coordinates one by one.
+_UNROLL = 3000
+
+
+def row_dot(x: Tensor, y: Tensor) -> Tensor:
+    """``Σ_k x[..., k] y[..., k]``, the dot products of the rows of ``x, y (..., d)``
+    (broadcast).  For d ≤ 3 and many rows the coordinates are added one by one: torch's
+    reduction over so short a last axis is four to five times slower from 10⁴ rows on
+    (and the faster one on a few rows, where a call's cost is fixed)."""
+    product = x * y
+    if product.shape[-1] <= 3 and product.numel() >= _UNROLL:
+        parts = product.unbind(-1)
+        total = parts[0]
+        for part in parts[1:]:
+            total = total + part
+        return total
+    return product.sum(-1)
 
 
 def _box_distance(points: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
     """Distances of ``points (N, d)`` to the boxes ``[lo, hi] (N, d)``, row by row."""
     return ((lo - points).clamp(min=0) + (points - hi).clamp(min=0)).norm(dim=-1)
+
+
+# Tables of every point against every box or probe are built coordinate by coordinate:
+# a difference broadcast over a last axis of 2 or 3 costs torch several times more
+# (10,000 points against 57 boxes: 34 ms as one broadcast, 4 ms so).
+def _box_distance_table(points: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """Distances ``(N, S)`` of ``points (N, d)`` to each box ``[lo, hi] (S, d)``."""
+    total = None
+    for k in range(points.shape[1]):
+        p = points[:, k, None]
+        gap = (lo[None, :, k] - p).clamp(min=0) + (p - hi[None, :, k]).clamp(min=0)
+        total = gap * gap if total is None else total + gap * gap
+    return total.sqrt()
+
+
+def _distance_table(points: Tensor, probes: Tensor) -> Tensor:
+    """Distances ``(N, K)`` of ``points (N, d)`` to ``probes (K, d)`` (differences, not
+    torch.cdist: its matrix-product shortcut can undershoot)."""
+    total = None
+    for k in range(points.shape[1]):
+        gap = points[:, k, None] - probes[None, :, k]
+        total = gap * gap if total is None else total + gap * gap
+    return total.sqrt()
 
 
 class _Grid:
@@ -51,7 +91,7 @@ class _Grid:
         return raw.clamp(0, None).to(torch.long).minimum(self.shape - 1)
 
     def key(self, cell: Tensor) -> Tensor:
-        return (cell * self.stride).sum(-1)
+        return row_dot(cell, self.stride)
 
     def expand(self, lo_cell: Tensor, hi_cell: Tensor) -> tuple[Tensor, Tensor]:
         """Every cell of each box of cells ``[lo_cell, hi_cell] (N, d)``: ``(owner (E,),
@@ -91,8 +131,7 @@ def _nearest(points: Tensor, probes: Tensor) -> tuple[Tensor, Tensor]:
     out_d, out_i = [], []
     rows = max(1, _PAIR_BUDGET // max(1, probes.shape[0]))
     for chunk in points.split(rows):
-        # Differences, not torch.cdist: its matrix-product shortcut can undershoot.
-        d, i = (chunk[:, None] - probes[None]).norm(dim=-1).min(1)
+        d, i = _distance_table(chunk, probes).min(1)
         out_d.append(d)
         out_i.append(i)
     return torch.cat(out_d), torch.cat(out_i)
@@ -257,9 +296,9 @@ def _exhaustive(points, upper, rows, columns, lo, hi) -> tuple[Tensor, Tensor]:
     found_p, found_s = [rows[:0]], [columns[:0]]
     if rows.numel() and columns.numel():
         step = max(1, _PAIR_BUDGET // columns.shape[0])
-        box_lo, box_hi = lo[columns][None], hi[columns][None]
+        box_lo, box_hi = lo[columns], hi[columns]
         for r in rows.split(step):
-            dist = _box_distance(points[r][:, None], box_lo, box_hi)
+            dist = _box_distance_table(points[r], box_lo, box_hi)
             i, j = torch.nonzero(dist <= upper[r][:, None], as_tuple=True)
             found_p.append(r[i])
             found_s.append(columns[j])

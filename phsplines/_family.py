@@ -18,7 +18,7 @@ from torch import Tensor
 
 from evolution import LocalJacobian, SegmentStats, ShapeFamily
 from evolution._normal import least_squares
-from evolution._spatial import candidate_pairs, closest_on_candidates, first_minimum
+from evolution._spatial import candidate_pairs, closest_on_candidates, first_minimum, row_dot
 
 from ._bspline import (bernstein_from_power, conv_tensor, insert_knot, open_uniform_knots,
                        spans_of, validate_knots)
@@ -65,7 +65,7 @@ def _polish_winner(f: Tensor, rel: Tensor, w: Tensor, dist2: Tensor, steps: int 
         trial = torch.where(ok, w - val / torch.where(ok, slope, torch.ones_like(slope)), w).clamp(0.0, 1.0)
         val_t = horner(f, trial[:, None])[:, 0]
         gap = torch.stack([horner(rel[:, :, d], trial[:, None])[:, 0] for d in range(2)], dim=-1)
-        d2 = (gap * gap).sum(-1)
+        d2 = row_dot(gap, gap)
         keep = (val_t.abs() < val.abs()) & (d2 <= dist2 * (1 + 4 * torch.finfo(f.dtype).eps))
         w = torch.where(keep, trial, w)
         val = torch.where(keep, val_t, val)
@@ -382,7 +382,7 @@ class PHSplineFamily(ShapeFamily):
         ends = roots.new_tensor([0.0, 1.0]).expand(roots.shape[0], 2)
         w = torch.cat([roots, ends], dim=1)
         gaps = torch.stack([horner(rel[:, :, d], w) for d in range(2)], dim=-1)
-        dist2 = (gaps * gaps).sum(-1)
+        dist2 = row_dot(gaps, gaps)
         best, arg = dist2.min(1)
         wq = w.gather(1, arg[:, None])[:, 0]
         return _polish_winner(f, rel, wq, best)

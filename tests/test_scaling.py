@@ -12,7 +12,7 @@ import evolution
 import phsplines
 from arcsplines._init import initial_spline
 from evolution._segment import segment_runs
-from evolution._spatial import _FEW_PAIRS, candidate_pairs
+from evolution._spatial import _FEW_PAIRS, candidate_pairs, row_dot
 from evolution._thin import stride_index
 from experiments.helix import helix_points
 from experiments.paper_data import helix_turns_points
@@ -27,7 +27,7 @@ def _brute_pairs(points, probes, lo, hi):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("case", ["plain", "big boxes", "far points", "boxes of every size"])
+@pytest.mark.parametrize("case", ["plain", "big boxes", "far points", "boxes of every size", "few pairs"])
 def test_grid_search_finds_every_pair_that_testing_all_finds(dim, case):
     g = torch.Generator().manual_seed(dim)
     s = 300
@@ -41,14 +41,26 @@ def test_grid_search_finds_every_pair_that_testing_all_finds(dim, case):
     if case == "boxes of every size":  # coarser and coarser grids, sizes over four decades
         grow = 10 ** (4 * torch.rand(s, 1, generator=g, dtype=F64) - 2) * (torch.rand(s, 1, generator=g) < 0.3)
         lo, hi = lo - grow, hi + grow
-    points = curve[torch.randint(0, s, (2000,), generator=g)] + 0.05 * torch.randn(2000, dim, generator=g, dtype=F64)
+    m = 500 if case == "few pairs" else 2000
+    points = curve[torch.randint(0, s, (m,), generator=g)] + 0.05 * torch.randn(m, dim, generator=g, dtype=F64)
     if case == "far points":
         points[:10] += 30
-    assert points.shape[0] * s > _FEW_PAIRS  # the grid path, not the all-pairs one
+    # The grid path, or (few pairs) the one that tests all pairs.
+    assert (points.shape[0] * s > _FEW_PAIRS) == (case != "few pairs")
     owner = torch.arange(s + 1).clamp(max=s - 1)
     point, seg = candidate_pairs(points, curve, owner, lo, hi)
     assert _brute_pairs(points, curve, lo, hi) <= set(zip(point.tolist(), seg.tolist()))
-    assert torch.equal(point[:2000], torch.arange(2000))
+    assert torch.equal(point[:m], torch.arange(m))
+
+
+@pytest.mark.parametrize("rows", [5, 4000])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_row_dot_is_the_sum_of_products_over_the_last_axis(rows, dim):
+    # Few rows take torch's reduction, many the coordinates one by one; broadcasting too.
+    g = torch.Generator().manual_seed(rows + dim)
+    x = torch.randn(rows, 3, dim, generator=g, dtype=F64)
+    y = torch.randn(rows, 1, dim, generator=g, dtype=F64)
+    torch.testing.assert_close(row_dot(x, y), (x * y).sum(-1), rtol=1e-15, atol=0)
 
 
 @pytest.mark.parametrize("closed", [False, True])
