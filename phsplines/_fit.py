@@ -9,7 +9,7 @@ import torch
 from torch import Tensor
 
 from evolution import (EXPLICIT, EvolutionResult, FitResult, GaussNewtonField, SegmentStats,
-                       Stopping, as_points, continue_on, extent, fit_result, fit_with_corners,
+                       StepRecord, Stopping, as_points, continue_on, extent, fit_result, fit_with_corners,
                        segment_runs)
 from evolution import fit as evolution_fit
 from evolution import OUTLIER_REACH, fit_robust, warn_if_below_resolution
@@ -184,6 +184,90 @@ def _refined_tangent(data: Tensor, family: PHSplineFamily, threshold: float) -> 
     return curve
 
 
+#: A straight-line start with more spans than this evolves with this many first
+#: (:func:`_staged_line`) ...
+LINE_SPANS = 2
+#: ... for at most this many steps a stage (the paper's "several evolution steps") ...
+STAGE_STEPS = 20
+#: ... on ``max(STAGE_POINTS, SPAN_POINTS × spans)`` of the points.
+STAGE_POINTS = 200
+
+
+def _knot_stages(family: PHSplineFamily) -> list[list[float]]:
+    """Interior knot lists from the coarsest (one knot, or none) to the family's own,
+    each every other knot of the next: each stage's knots are among the next one's, so
+    that knot insertion leads from stage to stage without changing the curve."""
+    k = family.order
+    stages = [list(family.knots[k:-k])]
+    while len(stages[-1]) > LINE_SPANS - 1:
+        stages.append(stages[-1][1::2])
+    return stages[::-1]
+
+
+def _with_knots(family: PHSplineFamily, s: Tensor, knots: list[float]):
+    """``(family, s)`` of the same curve with the interior ``knots`` (which hold the
+    family's own, with their multiplicities), by knot insertion."""
+    new = list(knots)
+    for x in family.knots[family.order:-family.order]:
+        new.remove(x)
+    return family.insert_knots(s, new) if new else (family, s)
+
+
+def _staged_line(data: Tensor, family: PHSplineFamily, tol: Optional[float], size: float,
+                 criterion: str, stall: float, field_options: dict) -> tuple[PHSpline, list, int]:
+    """The paper's procedure for its straight-line start (Section 5): "a PH spline in a
+    rather poor initial position but [of] only a small number of cubic segments", so that
+    few shape parameters keep the evolution from a local minimum; after several steps the
+    spans are raised by knot insertion, which leaves the curve as it is, and the
+    evolution goes on.  Here the spans double from :data:`LINE_SPANS` up to ``family``'s
+    knots (:func:`_knot_stages`), each stage evolving at most :data:`STAGE_STEPS` steps
+    on :data:`STAGE_POINTS` or :data:`SPAN_POINTS` a span of the points, and it stops
+    early once a stage meets ``tol``.  The stages carry the length term (29), ``L_e``
+    the length of the polyline through the stage's points (or the fit's own
+    ``length``): a curve of too few spans to follow the data otherwise loops where it
+    cannot (the winding curve's line start, evolved on all 50 spans at once, left spans
+    without data in loops 114 tol off).  Polylines through fewer points are shorter
+    where the data are noisy, so the estimate is that of the coarse stages' own points;
+    the final evolution, on the family's spans, has no length term of its own.
+
+    Returns ``(curve on family, history, nfe)``: the history of the stages, on their
+    points, with a ``"refine"`` record at each insertion (measured on the next stage's
+    points).  ``field_options``: :func:`_field`'s settings after ``size``.
+    """
+    options = dict(field_options)
+    stages = _knot_stages(family)
+    k = family.order
+    ends = list(family.knots[:k]), list(family.knots[-k:])
+    stage_family = PHSplineFamily(k, ends[0] + stages[0] + ends[1])
+    s = initial_line(data, stage_family).s.detach()
+    history: list = []
+    nfe = 0
+    met = False
+    for i, knots in enumerate(stages):
+        # A stage that meets tol goes straight to the family's knots.
+        stage_family, s = _with_knots(stage_family, s, stages[-1] if met else knots)
+        count = max(STAGE_POINTS, SPAN_POINTS * stage_family.num_segments)
+        points = data if count >= data.shape[0] else data[subsample(data, count)]
+        length = options["length"]
+        if length is None:
+            length = float((points[1:] - points[:-1]).norm(dim=1).sum())
+        field, extra = _field(points, stage_family, size, **dict(options, length=length))
+        if i:
+            _, distances = field.measure(s)
+            last = history[-1]
+            history.append(StepRecord(last.step, last.tau, float(distances.mean()),
+                                      float(distances.max()), stage_family.num_segments,
+                                      event="refine"))
+        if met:
+            break
+        stopping = Stopping(tol, criterion=criterion, stall=stall,
+                            max_steps=(history[-1].step if history else 0) + STAGE_STEPS)
+        result = evolution_fit(field, s, stopping=stopping, refine=False, history=history, **extra)
+        stage_family, s, history, nfe = result.family, result.s, result.history, nfe + result.nfe
+        met = result.converged
+    return PHSpline(stage_family, s), history, nfe
+
+
 # ---------------------------------------------------------------------- fitting
 #: Default ``search_points`` of :func:`fit`: knot removal tries each removal by evolving
 #: the curve again, so the search for the knots runs on at most this many points.
@@ -237,8 +321,11 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         initial: ``"tangent"`` (default, :func:`initial_tangent`; knots are first inserted
             where that linear fit misses the data by more than ``max(tol, 2 % of the
             extent)`` when refinement is on, so that the evolution starts from the right shape),
-            ``"line"`` (the paper's, :func:`initial_line`) or a :class:`PHSpline` (its
-            topology is then the start, as an explicit one).
+            ``"line"`` (the paper's, :func:`initial_line`; with more than
+            :data:`LINE_SPANS` spans and no ``schedule`` it is evolved as the paper does,
+            from two spans up to the topology's by knot insertion, with the length term
+            on those stages: :func:`_staged_line`) or a :class:`PHSpline` (its topology
+            is then the start, as an explicit one).
         refinement: which spans a refinement round splits (:data:`evolution.REFINEMENTS`):
             ``"bulk"`` every span that misses ``tol``, ``"paper"`` the family's rule
             (:meth:`PHSplineFamily.select_refinement`).  Default ``"bulk"`` for a
@@ -412,11 +499,18 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
     else:
         knot_tol = tol if tol is not None else DEFAULT_SHAPE_TOL * size
         family = PHSplineFamily(order, shape_knots(data, knot_tol, order))
+    history, staged_nfe = None, 0
     if isinstance(initial, PHSpline):
         curve0 = initial
     elif initial == "tangent":
         coarse = max(tol, 0.02 * size) if refining else float("inf")
         curve0 = _refined_tangent(data, family, coarse)
+    elif initial == "line" and family.num_segments > LINE_SPANS and schedule is None:
+        curve0, history, staged_nfe = _staged_line(
+            data, family, tol, size, criterion, stall,
+            dict(length=length, length_weight=length_weight, tikhonov=tikhonov, damping=damping,
+                 normal_weight=normal_weight, end_weight=end_weight, pin_ends=pin_ends,
+                 max_move=max_move, loss=loss, loss_scale=loss_scale))
     elif initial == "line":
         curve0 = initial_line(data, family)
     else:
@@ -429,7 +523,8 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
     result = evolution_fit(field, s, stopping=stopping, refine=refining, refinement=refinement,
                            coarsen=coarsen, minimax_rounds=int(minimax_rounds),
                            coarsen_steps=int(coarsen_steps), method=method,
-                           schedule=schedule, **options, **evolve_options)
+                           schedule=schedule, history=history, **options, **evolve_options)
+    result.nfe += staged_nfe
     return fit_result(PHSpline(result.family, result.s), result, started, data, tol, name, warn)
 
 

@@ -158,6 +158,52 @@ def test_a_given_topology_on_many_points_is_evolved_on_a_subsample_first(monkeyp
     assert any(r.event == "data" for r in result.history)
 
 
+def dense_stray(curve: PHSpline, data: torch.Tensor, per_span: int = 50) -> float:
+    """Brute force: the largest distance of ``per_span`` samples of every span to the
+    polyline through ``data`` (every sample against every edge)."""
+    with torch.no_grad():
+        samples = curve(torch.linspace(*curve.domain, per_span * curve.num_segments + 1, dtype=F64))
+    a, edge = data[:-1], data[1:] - data[:-1]
+    length2 = (edge * edge).sum(1).clamp(min=1e-300)
+    worst = 0.0
+    for chunk in samples.split(256):
+        rel = chunk[:, None, :] - a[None]
+        w = ((rel * edge[None]).sum(2) / length2).clamp(0, 1)
+        worst = max(worst, float((rel - w[..., None] * edge[None]).norm(dim=2).min(1).values.max()))
+    return worst
+
+
+def test_knot_stages_lead_by_insertion_from_two_spans_to_the_family():
+    from phsplines._fit import LINE_SPANS, _knot_stages
+    for family in (PHSplineFamily(2, segments=50), PHSplineFamily(2, [0, 0, 0.1, 0.1, 0.3, 0.5, 0.8, 1, 1])):
+        stages = _knot_stages(family)
+        assert len(stages[0]) + 1 <= LINE_SPANS
+        assert stages[-1] == list(family.knots[2:-2])
+        for coarse, fine in zip(stages, stages[1:]):
+            rest = list(fine)
+            for knot in coarse:
+                rest.remove(knot)  # each stage's knots are among the next one's
+            assert len(fine) + 1 <= 2 * (len(coarse) + 1) + 1
+
+
+def test_the_line_start_of_many_spans_reaches_the_data_without_loops():
+    # The paper's straight-line start evolved on all 50 spans at once looped in spans that
+    # no data point's foot lay on (every point within tol, the curve 114 tol off the data
+    # and twice its length); staged from two spans, as the paper does, it does not.
+    from experiments.ph_examples import winding_curve
+    data = winding_curve(1000)
+    tol = 1e-3 * extent(data)
+    result = phsplines.fit(data, segments=50, tol=tol, initial="line")
+    assert result.converged and result.curve.num_segments == 50
+    assert float(dense_distances(result.curve, data, per_span=200).max()) <= tol
+    assert dense_stray(result.curve, data) <= 2 * tol
+    polyline = float((data[1:] - data[:-1]).norm(dim=1).sum())
+    assert abs(float(result.curve.length().detach()) - polyline) <= 0.01 * polyline
+    # The stages are in the history: their steps count, and each insertion is a record.
+    events = [r.event for r in result.history]
+    assert events.count("refine") >= 4 and result.nfe > result.steps
+
+
 def test_knot_removal_keeps_the_tolerance_and_removes_spans():
     result, data, tol = fitted("ellipse", 150, 3e-3)
     events = [r.event for r in result.history]
