@@ -53,27 +53,28 @@ def _box_distance(points: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
     return ((lo - points).clamp(min=0) + (points - hi).clamp(min=0)).norm(dim=-1)
 
 
-# Tables of every point against every box or probe are built coordinate by coordinate:
-# a difference broadcast over a last axis of 2 or 3 costs torch several times more
-# (10,000 points against 57 boxes: 34 ms as one broadcast, 4 ms so).
-def _box_distance_table(points: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
-    """Distances ``(N, S)`` of ``points (N, d)`` to each box ``[lo, hi] (S, d)``."""
+# Tables of every point against every box or probe are built coordinate by coordinate,
+# of squared distances (a square root of the whole table buys nothing): a difference
+# broadcast over a last axis of 2 or 3 costs torch several times more (10,000 points
+# against 57 boxes: 34 ms as one broadcast, 4 ms so).
+def _box_distance2_table(points: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """Squared distances ``(N, S)`` of ``points (N, d)`` to each box ``[lo, hi] (S, d)``."""
     total = None
     for k in range(points.shape[1]):
         p = points[:, k, None]
         gap = (lo[None, :, k] - p).clamp(min=0) + (p - hi[None, :, k]).clamp(min=0)
         total = gap * gap if total is None else total + gap * gap
-    return total.sqrt()
+    return total
 
 
-def _distance_table(points: Tensor, probes: Tensor) -> Tensor:
-    """Distances ``(N, K)`` of ``points (N, d)`` to ``probes (K, d)`` (differences, not
-    torch.cdist: its matrix-product shortcut can undershoot)."""
+def _distance2_table(points: Tensor, probes: Tensor) -> Tensor:
+    """Squared distances ``(N, K)`` of ``points (N, d)`` to ``probes (K, d)``
+    (differences, not torch.cdist: its matrix-product shortcut can undershoot)."""
     total = None
     for k in range(points.shape[1]):
         gap = points[:, k, None] - probes[None, :, k]
         total = gap * gap if total is None else total + gap * gap
-    return total.sqrt()
+    return total
 
 
 class _Grid:
@@ -131,8 +132,8 @@ def _nearest(points: Tensor, probes: Tensor) -> tuple[Tensor, Tensor]:
     out_d, out_i = [], []
     rows = max(1, _PAIR_BUDGET // max(1, probes.shape[0]))
     for chunk in points.split(rows):
-        d, i = _distance_table(chunk, probes).min(1)
-        out_d.append(d)
+        d2, i = _distance2_table(chunk, probes).min(1)
+        out_d.append(d2.sqrt())
         out_i.append(i)
     return torch.cat(out_d), torch.cat(out_i)
 
@@ -298,8 +299,8 @@ def _exhaustive(points, upper, rows, columns, lo, hi) -> tuple[Tensor, Tensor]:
         step = max(1, _PAIR_BUDGET // columns.shape[0])
         box_lo, box_hi = lo[columns], hi[columns]
         for r in rows.split(step):
-            dist = _box_distance_table(points[r], box_lo, box_hi)
-            i, j = torch.nonzero(dist <= upper[r][:, None], as_tuple=True)
+            dist2 = _box_distance2_table(points[r], box_lo, box_hi)
+            i, j = torch.nonzero(dist2 <= (upper[r] ** 2)[:, None], as_tuple=True)
             found_p.append(r[i])
             found_s.append(columns[j])
     return torch.cat(found_p), torch.cat(found_s)
