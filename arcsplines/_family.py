@@ -177,18 +177,6 @@ class ArcSplineFamily(ShapeFamily):
         flat = torch.cat([m, h[:, None], k[:, None], w, ell_full[:, None]], 1).reshape(-1)
         return flat[: self.num_params]
 
-    def _local_primary(self, theta: Tensor, frame: Tensor):
-        d = self.dim
-        return geo.primary_controls(theta[..., :d], theta[..., d], theta[..., d + 1],
-                                    theta[..., d + 2:self.q], frame)
-
-    def _local_biarc(self, theta: Tensor, frame: Tensor, frame_next: Tensor):
-        q = self.q
-        _, c, b, _ = self._local_primary(theta[..., :q], frame)
-        a2, c2, _, _ = self._local_primary(theta[..., q + 1:], frame_next)
-        big_a, joint, big_c, _, w1, w2 = geo.biarc_controls(b, c, a2, c2, theta[..., q])
-        return (b, big_a, joint, w1), (joint, big_c, a2, w2)
-
     def _biarc_index(self) -> Tensor:
         """``(n_biarcs, 2q + 1)`` parameter indices of each biarc's local parameters."""
         q = self.q
@@ -196,11 +184,6 @@ class ArcSplineFamily(ShapeFamily):
         local = start + torch.arange(q + 1, device=start.device)
         nxt = torch.roll(self.primary_offsets(), -1)[: self.num_biarcs, None]
         return torch.cat([local, nxt + torch.arange(q, device=start.device)], 1)
-
-    def _local_params(self, s: Tensor):
-        """Primary blocks ``(n, q)`` and biarc blocks ``(n_biarcs, 2q + 1)``."""
-        prim = s[self.primary_offsets()[:, None] + torch.arange(self.q, device=s.device)]
-        return prim, s[self._biarc_index()]
 
     # ------------------------------------------------------------ geometry
     def controls(self, s: Tensor) -> SegmentControls:
@@ -257,30 +240,25 @@ class ArcSplineFamily(ShapeFamily):
         return geo.derivative(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u)
 
     def jacobian(self, s: Tensor, t: Tensor) -> LocalJacobian:
-        """Forward-mode derivatives of each segment's controls with respect to its
-        ``≤ 2q + 1`` local parameters, chained with the rational quadratic's analytic
-        derivatives with respect to its controls."""
+        """Derivatives of each segment's controls with respect to its ``≤ 2q + 1`` local
+        parameters, written out (:func:`~arcsplines._geometry.primary_derivatives`,
+        :func:`~arcsplines._geometry.biarc_derivatives`), chained with the rational
+        quadratic's analytic derivatives with respect to its controls."""
         q, d, n, nb = self.q, self.dim, self.primaries, self.num_biarcs
-        prim, bi = self._local_params(s)
         width = 2 * q + 1
-
-        def flat_primary(theta, frame):
-            a, c, b, w = self._local_primary(theta, frame)
-            return torch.cat([a, c, b, w[..., None]], -1)
-
-        def flat_biarc(theta, frame, frame_next):
-            arcs = self._local_biarc(theta, frame, frame_next)
-            return torch.cat([torch.cat([a, c, b, w[..., None]], -1) for a, c, b, w in arcs], -1)
-
-        gp = _batched_jacobian(flat_primary, prim, self.frames, outputs=3 * d + 1)  # (n, 3d+1, q)
-        gp = torch.cat([gp, gp.new_zeros(n, 3 * d + 1, width - q)], 2)
+        m, h, k, w, ell = self.split(s)
+        a, c, b, _ = geo.primary_controls(m, h, k, w, self.frames)
+        gp = geo.primary_derivatives(m, h, k, w, self.frames)                # (n, 3d+1, q)
         nxt = torch.arange(1, nb + 1, device=s.device) % n
-        if nb:
-            gb = _batched_jacobian(flat_biarc, bi, self.frames[:nb], self.frames[nxt],
-                                    outputs=2 * (3 * d + 1))
-            gb = gb.reshape(nb, 2, 3 * d + 1, width)
-        else:  # a single primary arc
-            gb = s.new_zeros(0, 2, 3 * d + 1, width)
+        # A biarc's local parameters: its first primary's q, its ℓ, the next primary's q.
+        before, after = gp.new_zeros(nb, d, q + 1), gp.new_zeros(nb, d, q + 1)
+        dell = gp.new_zeros(nb, width)
+        dell[:, q] = 1.0
+        gb = geo.biarc_derivatives(
+            b[:nb], c[:nb], a[nxt], c[nxt], ell,
+            torch.cat([gp[:nb, 2 * d:3 * d], after], -1), torch.cat([gp[:nb, d:2 * d], after], -1),
+            torch.cat([before, gp[nxt, :d]], -1), torch.cat([before, gp[nxt, d:2 * d]], -1), dell)
+        gp = torch.cat([gp, gp.new_zeros(n, 3 * d + 1, width - q)], 2)
         ip = self.primary_offsets()[:, None] + torch.arange(q, device=s.device)
         ip = torch.cat([ip, ip[:, :1].expand(n, width - q)], 1)
         ib = self._biarc_index()
@@ -535,27 +513,6 @@ class ArcSplineFamily(ShapeFamily):
             counts[worst] += missing
         arcs = _split_all(ctl, counts)
         return arcs_to_spline(*arcs, closed=self.closed, like=self.frames)
-
-
-def _batched_jacobian(fn, theta: Tensor, *args: Tensor, outputs: int) -> Tensor:
-    """``∂fn/∂θ`` for a batch ``θ: (n, p)`` of independent rows, ``fn`` giving ``(n,
-    outputs)`` -> ``(n, outputs, p)``.
-
-    Row ``i`` of the output depends on row ``i`` of ``θ`` alone, so ``fn`` runs once on
-    ``out`` stacked copies of the batch, and one backward pass that seeds output
-    component ``j`` in copy ``j`` gives every row's Jacobian.  (Forward-mode AD was
-    about 30 times slower here: in this torch, a dual tensor times a plain one takes a
-    slow decomposition path; batched gradients, ``is_grads_batched``, cost about 10 ms
-    per call in vmap's set-up, whatever the batch.)"""
-    with torch.enable_grad():
-        width, n = outputs, theta.shape[0]
-        leaf = theta.detach().repeat(width, 1).requires_grad_(True)           # (out · n, p)
-        out = fn(leaf, *(x.repeat(width, *([1] * (x.dim() - 1))) for x in args))
-        if not out.requires_grad:  # the output does not depend on θ
-            return out.new_zeros(n, width, theta.shape[1])
-        seed = torch.eye(width, dtype=out.dtype, device=out.device).repeat_interleave(n, 0)
-        (grad,) = torch.autograd.grad(out, leaf, grad_outputs=seed)
-    return grad.reshape(width, n, -1).transpose(0, 1)
 
 
 def _split_all(ctl: SegmentControls, counts: Tensor):

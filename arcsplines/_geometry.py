@@ -151,6 +151,126 @@ def biarc_controls(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Te
     return big_a, joint, big_c, lhat, w1, w2
 
 
+# ---------------------------------------------------------------- derivatives
+# Forward derivatives, written out: each quantity x (..., d) carries dx (..., d, W), its
+# derivatives by W local parameters.  (An autograd pass over the same formulas cost
+# 7 ms a field evaluation, most of it per operation, on a curve of 19 arcs.)
+def _ddot(x: Tensor, dy: Tensor) -> Tensor:
+    """``x · dy`` for a plain ``x (..., d)`` and a carried ``dy (..., d, W)``: ``(..., W)``."""
+    out = x[..., 0, None] * dy[..., 0, :]
+    for k in range(1, x.shape[-1]):
+        out = out + x[..., k, None] * dy[..., k, :]
+    return out
+
+
+def _dunit(x: Tensor, dx: Tensor) -> tuple[Tensor, Tensor]:
+    """``x / |x|`` and its derivative ``(I − u uᵀ) dx / |x|``."""
+    norm = torch.sqrt(_dot(x, x)).clamp(min=_TINY)
+    u = x / norm[..., None]
+    return u, (dx - u[..., None] * _ddot(u, dx)[..., None, :]) / norm[..., None, None]
+
+
+def _dnorm(x: Tensor, dx: Tensor) -> tuple[Tensor, Tensor]:
+    """``|x|`` and its derivative ``u · dx``."""
+    norm = torch.sqrt(_dot(x, x))
+    u = x / norm.clamp(min=_TINY)[..., None]
+    return norm, _ddot(u, dx)
+
+
+def _skew(e: Tensor) -> Tensor:
+    """``[e]×`` of vectors ``e (..., 3)``: ``(..., 3, 3)``, ``[e]× x = e × x``."""
+    zero = torch.zeros_like(e[..., 0])
+    e0, e1, e2 = e.unbind(-1)
+    return torch.stack([torch.stack([zero, -e2, e1], -1), torch.stack([e2, zero, -e0], -1),
+                        torch.stack([-e1, e0, zero], -1)], -2)
+
+
+def rotate_axes_derivative(frame: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+    """``∂(U e1)/∂w`` and ``∂(U e2)/∂w`` of :func:`rotate_axes`, each ``(..., d, r)``
+    (r = 3 in space, 1 in the plane).
+
+    In space ``∂(exp([w]×) e)/∂w = −exp([w]×) [e]× J_r(w)``, with the right Jacobian
+    ``J_r = I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (its series where θ is tiny);
+    in the plane the axes turn into each other: ``∂u1/∂w = u2``, ``∂u2/∂w = −u1``."""
+    d = frame.shape[-1]
+    u1, u2 = rotate_axes(frame, w)
+    if d == 2:
+        return u2[..., None], -u1[..., None]
+    theta2 = _dot(w, w)
+    small = theta2 < 1e-6
+    safe = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = safe.sqrt()
+    cosc = torch.where(small, 0.5 - theta2 / 24 + theta2 ** 2 / 720, (1 - torch.cos(theta)) / safe)
+    sinc3 = torch.where(small, 1 / 6 - theta2 / 120 + theta2 ** 2 / 5040,
+                        (theta - torch.sin(theta)) / (safe * theta))
+    wx = _skew(w)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    j_r = eye - cosc[..., None, None] * wx + sinc3[..., None, None] * (wx @ wx)
+    rotated = torch.stack([u1, u2, cross(u1, u2)], -1)                      # frame · exp([w]×)
+    return (-(rotated @ _skew(eye[0]).expand_as(wx) @ j_r),
+            -(rotated @ _skew(eye[1]).expand_as(wx) @ j_r))
+
+
+def primary_derivatives(m: Tensor, h: Tensor, k: Tensor, w: Tensor, frame: Tensor) -> Tensor:
+    """``∂(a, c, b, weight)/∂(m, h, k, w)`` of :func:`primary_controls`: ``(..., 3d + 1,
+    q)``, rows ``a, c, b`` (d each) and the weight, columns ``m`` (d), ``h``, ``k`` and
+    the chart ``w`` (3 in space, 1 in the plane), as the parameters are laid out."""
+    d = m.shape[-1]
+    u1, u2 = rotate_axes(frame, w)
+    du1, du2 = rotate_axes_derivative(frame, w)
+    r = du1.shape[-1]
+    shape = m.shape[:-1]
+    eye = torch.eye(d, dtype=m.dtype, device=m.device).expand(*shape, d, d)
+    zero = m.new_zeros(*shape, d, 1)
+    h2 = h * h
+    # Rows a, c, b: [∂/∂m | ∂/∂h | ∂/∂k | ∂/∂w].
+    da = torch.cat([eye, (2 * h)[..., None, None] * u1[..., None], zero, h2[..., None, None] * du1], -1)
+    dc = torch.cat([eye, zero, u2[..., None], k[..., None, None] * du2], -1)
+    db = torch.cat([eye, (-2 * h)[..., None, None] * u1[..., None], zero, -h2[..., None, None] * du1], -1)
+    # weight = h² / √(h⁴ + k²)
+    root3 = (h2 * h2 + k * k).clamp(min=_TINY) ** 1.5
+    dweight = torch.cat([m.new_zeros(*shape, d), (2 * h * k * k / root3)[..., None],
+                         (-h2 * k / root3)[..., None], m.new_zeros(*shape, r)], -1)
+    return torch.cat([da, dc, db, dweight[..., None, :]], -2)
+
+
+def biarc_derivatives(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Tensor,
+                      db: Tensor, dc: Tensor, da_next: Tensor, dc_next: Tensor,
+                      dell: Tensor) -> Tensor:
+    """Derivatives ``(..., 2, 3d + 1, W)`` of the two arcs of :func:`biarc_controls`,
+    ``(b, A, joint; w1)`` and ``(joint, C, a_next; w2)`` (rows ``a, c, b, w`` of each),
+    given the derivatives of its inputs by the same W parameters (``db, ... (..., d,
+    W)``, ``dell (..., W)``)."""
+    t, dt = _dunit(b - c, db - dc)
+    t_next, dt_next = _dunit(c_next - a_next, dc_next - da_next)
+    v, dv = b - a_next, db - da_next
+    vt, vt_next, tt = _dot(v, t), _dot(v, t_next), _dot(t, t_next)
+    num = _dot(v, v) + 2 * ell * vt
+    dnum = 2 * _ddot(v, dv) + 2 * dell * vt[..., None] + 2 * ell[..., None] * (_ddot(t, dv) + _ddot(v, dt))
+    den = 2 * vt_next + 2 * ell * (tt - 1)
+    dden = (2 * (_ddot(t_next, dv) + _ddot(v, dt_next)) + 2 * dell * (tt - 1)[..., None]
+            + 2 * ell[..., None] * (_ddot(t_next, dt) + _ddot(t, dt_next)))
+    lhat = -num / den
+    dlhat = -(dnum + lhat[..., None] * dden) / den[..., None]
+    big_a = b + ell[..., None] * t
+    d_big_a = db + t[..., None] * dell[..., None, :] + ell[..., None, None] * dt
+    big_c = a_next - lhat[..., None] * t_next
+    d_big_c = da_next - t_next[..., None] * dlhat[..., None, :] - lhat[..., None, None] * dt_next
+    total = ell + lhat
+    share = ell / total
+    dshare = (lhat[..., None] * dell - ell[..., None] * dlhat) / (total * total)[..., None]
+    joint = big_a + share[..., None] * (big_c - big_a)
+    d_joint = (d_big_a + (big_c - big_a)[..., None] * dshare[..., None, :]
+               + share[..., None, None] * (d_big_c - d_big_a))
+    gap1, dgap1 = _dnorm(joint - b, d_joint - db)
+    gap2, dgap2 = _dnorm(a_next - joint, da_next - d_joint)
+    dw1 = dgap1 / (2 * ell)[..., None] - (gap1 / (2 * ell * ell))[..., None] * dell
+    dw2 = dgap2 / (2 * lhat)[..., None] - (gap2 / (2 * lhat * lhat))[..., None] * dlhat
+    first = torch.cat([db, d_big_a, d_joint, dw1[..., None, :]], -2)
+    second = torch.cat([d_joint, d_big_c, da_next, dw2[..., None, :]], -2)
+    return torch.stack([first, second], -3)
+
+
 def initial_biarc_length(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor) -> Tensor:
     """The positive root ℓ of eq. (8) with ℓ̂ = ℓ (Section 3.1), ``(...)``.
 

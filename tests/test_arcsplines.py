@@ -126,6 +126,42 @@ def test_closest_point_formula_on_a_line_and_near_lines():
         assert float((ref - ours).max()) < 1e-9
 
 
+@pytest.mark.parametrize("angle", [0.0, 1e-5, 0.7, 3.0], ids=["anchor", "series", "chart", "far"])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rotated_axes_derivative_matches_autograd(angle, dim):
+    # Both branches of the right Jacobian (its series below θ² = 1e-6, the closed form).
+    g = torch.Generator().manual_seed(dim)
+    frame = torch.linalg.qr(torch.randn(4, dim, dim, generator=g, dtype=torch.float64))[0]
+    axis = torch.randn(4, 3 if dim == 3 else 1, generator=g, dtype=torch.float64)
+    w = angle * axis / axis.norm(dim=1, keepdim=True)
+    du1, du2 = geo.rotate_axes_derivative(frame, w)
+    for i in range(4):
+        ref1, ref2 = torch.func.jacrev(lambda x: geo.rotate_axes(frame[i], x))(w[i])
+        torch.testing.assert_close(du1[i], ref1, rtol=1e-12, atol=1e-13)
+        torch.testing.assert_close(du2[i], ref2, rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
+def test_written_out_jacobian_matches_autograd_off_the_chart_anchors(case):
+    # The contract's states sit near their charts' anchors (|w| < 0.02); moved off them
+    # (turned by up to 0.3 rad more, lengths and ℓ changed by a few per cent), every
+    # derivative of the written-out Jacobian must still equal autograd's.
+    g = torch.Generator().manual_seed(3)
+    family = case.family
+    m, h, k, w, ell = family.split(case.s)
+    s = family.join(m + 0.01 * torch.randn(m.shape, generator=g, dtype=torch.float64),
+                    h * (1 + 0.03 * torch.randn(h.shape, generator=g, dtype=torch.float64)),
+                    k * (1 + 0.03 * torch.randn(k.shape, generator=g, dtype=torch.float64)),
+                    w + 0.3 * torch.rand(w.shape, generator=g, dtype=torch.float64),
+                    ell * (1 + 0.05 * torch.rand(ell.shape, generator=g, dtype=torch.float64)))
+    assert family.is_valid(s) and float(family.split(s)[3].abs().max()) > 0.1
+    lo, hi = family.domain
+    t = torch.cat([lo + (hi - lo) * torch.rand(80, generator=g, dtype=torch.float64),
+                   torch.arange(lo, hi + 0.5, dtype=torch.float64)])
+    reference = torch.func.jacrev(lambda x: family.points(x, t))(s)
+    torch.testing.assert_close(family.jacobian(s, t).dense(), reference, rtol=1e-10, atol=1e-10)
+
+
 def test_rotation_chart_is_regular_for_planar_arcs():
     """In the xy-plane every arc has β = 0, where zxz angles are singular; the chart's
     derivative with respect to w has full rank there."""
