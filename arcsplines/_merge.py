@@ -116,7 +116,7 @@ def _bracketed_root(f, lo: Tensor, hi: Tensor, f_lo: Tensor, f_hi: Tensor, wante
     values ``f_lo, f_hi`` of opposite sign where ``wanted`` (all ``(B,)``; the other rows
     give whatever).  The Illinois variant of regula falsi converges superlinearly where
     bisection gains one bit a call, and the calls are the cost; a bisection is taken
-    instead where two steps did not halve the bracket (a jump in ``f``).  It stops once
+    instead where :data:`_SAFEGUARD` steps did not halve the bracket (a jump in ``f``).  It stops once
     every wanted row has ``|f| <= accuracy`` or a bracket a few ulps wide, and returns
     each row's point of least ``|f|``."""
     side = torch.zeros_like(lo)                    # the end that moved last: -1 lo, +1 hi

@@ -214,7 +214,8 @@ def _with_knots(family: PHSplineFamily, s: Tensor, knots: list[float]):
 
 
 def _staged_line(data: Tensor, family: PHSplineFamily, tol: Optional[float], size: float,
-                 criterion: str, stall: float, field_options: dict) -> tuple[PHSpline, list, int]:
+                 criterion: str, stall: float, field_options: dict,
+                 engine_options: dict) -> tuple[PHSpline, list, int]:
     """The paper's procedure for its straight-line start (Section 5): "a PH spline in a
     rather poor initial position but [of] only a small number of cubic segments", so that
     few shape parameters keep the evolution from a local minimum; after several steps the
@@ -232,7 +233,8 @@ def _staged_line(data: Tensor, family: PHSplineFamily, tol: Optional[float], siz
 
     Returns ``(curve on family, history, nfe)``: the history of the stages, on their
     points, with a ``"refine"`` record at each insertion (measured on the next stage's
-    points).  ``field_options``: :func:`_field`'s settings after ``size``.
+    points).  ``field_options``: :func:`_field`'s settings after ``size``;
+    ``engine_options``: :func:`evolution.fit`'s (``method``, ``observer``, ...).
     """
     options = dict(field_options)
     stages = _knot_stages(family)
@@ -258,11 +260,14 @@ def _staged_line(data: Tensor, family: PHSplineFamily, tol: Optional[float], siz
             history.append(StepRecord(last.step, last.tau, float(distances.mean()),
                                       float(distances.max()), stage_family.num_segments,
                                       event="refine"))
+            if engine_options.get("observer") is not None:
+                engine_options["observer"](history[-1], stage_family, s)
         if met:
             break
         stopping = Stopping(tol, criterion=criterion, stall=stall,
                             max_steps=(history[-1].step if history else 0) + STAGE_STEPS)
-        result = evolution_fit(field, s, stopping=stopping, refine=False, history=history, **extra)
+        result = evolution_fit(field, s, stopping=stopping, refine=False, history=history,
+                               **extra, **engine_options)
         stage_family, s, history, nfe = result.family, result.s, result.history, nfe + result.nfe
         met = result.converged
     return PHSpline(stage_family, s), history, nfe
@@ -510,7 +515,8 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
             data, family, tol, size, criterion, stall,
             dict(length=length, length_weight=length_weight, tikhonov=tikhonov, damping=damping,
                  normal_weight=normal_weight, end_weight=end_weight, pin_ends=pin_ends,
-                 max_move=max_move, loss=loss, loss_scale=loss_scale))
+                 max_move=max_move, loss=loss, loss_scale=loss_scale),
+            dict(method=method, **evolve_options))
     elif initial == "line":
         curve0 = initial_line(data, family)
     else:

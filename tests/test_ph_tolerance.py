@@ -193,7 +193,9 @@ def test_the_line_start_of_many_spans_reaches_the_data_without_loops():
     from experiments.ph_examples import winding_curve
     data = winding_curve(1000)
     tol = 1e-3 * extent(data)
-    result = phsplines.fit(data, segments=50, tol=tol, initial="line")
+    seen = []
+    result = phsplines.fit(data, segments=50, tol=tol, initial="line",
+                           observer=lambda record, family, s: seen.append(record))
     assert result.converged and result.curve.num_segments == 50
     assert float(dense_distances(result.curve, data, per_span=200).max()) <= tol
     assert dense_stray(result.curve, data) <= 2 * tol
@@ -202,6 +204,7 @@ def test_the_line_start_of_many_spans_reaches_the_data_without_loops():
     # The stages are in the history: their steps count, and each insertion is a record.
     events = [r.event for r in result.history]
     assert events.count("refine") >= 4 and result.nfe > result.steps
+    assert seen == result.history  # the observer saw every state, the stages' too
 
 
 def test_knot_removal_keeps_the_tolerance_and_removes_spans():
