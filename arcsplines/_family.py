@@ -247,7 +247,9 @@ class ArcSplineFamily(ShapeFamily):
         q, d, n, nb = self.q, self.dim, self.primaries, self.num_biarcs
         width = 2 * q + 1
         m, h, k, w, ell = self.split(s)
-        a, c, b, _ = geo.primary_controls(m, h, k, w, self.frames)
+        ctl = self.controls(s)
+        prim = 3 * torch.arange(n, device=s.device)  # segment 3j is primary j
+        a, c, b = ctl.a[prim], ctl.c[prim], ctl.b[prim]
         gp = geo.primary_derivatives(m, h, k, w, self.frames)                # (n, 3d+1, q)
         nxt = torch.arange(1, nb + 1, device=s.device) % n
         # A biarc's local parameters: its first primary's q, its ℓ, the next primary's q.
@@ -264,7 +266,6 @@ class ArcSplineFamily(ShapeFamily):
         ib = self._biarc_index()
         grads, index = self._interleave((gp, ip), (gb[:, 0], ib), (gb[:, 1], ib))
 
-        ctl = self.controls(s)
         seg, u = self.locate(t)
         a, c, b, w = ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg]
         b0, b1, b2, total = geo.bernstein_weights(u, w)

@@ -185,15 +185,16 @@ def _skew(e: Tensor) -> Tensor:
                         torch.stack([-e1, e0, zero], -1)], -2)
 
 
-def rotate_axes_derivative(frame: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+def rotate_axes_derivative(frame: Tensor, w: Tensor, axes=None) -> tuple[Tensor, Tensor]:
     """``∂(U e1)/∂w`` and ``∂(U e2)/∂w`` of :func:`rotate_axes`, each ``(..., d, r)``
     (r = 3 in space, 1 in the plane).
 
     In space ``∂(exp([w]×) e)/∂w = −exp([w]×) [e]× J_r(w)``, with the right Jacobian
     ``J_r = I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (its series where θ is tiny);
-    in the plane the axes turn into each other: ``∂u1/∂w = u2``, ``∂u2/∂w = −u1``."""
+    in the plane the axes turn into each other: ``∂u1/∂w = u2``, ``∂u2/∂w = −u1``.
+    ``axes``: :func:`rotate_axes`' result, where the caller has it."""
     d = frame.shape[-1]
-    u1, u2 = rotate_axes(frame, w)
+    u1, u2 = rotate_axes(frame, w) if axes is None else axes
     if d == 2:
         return u2[..., None], -u1[..., None]
     theta2 = _dot(w, w)
@@ -217,7 +218,7 @@ def primary_derivatives(m: Tensor, h: Tensor, k: Tensor, w: Tensor, frame: Tenso
     the chart ``w`` (3 in space, 1 in the plane), as the parameters are laid out."""
     d = m.shape[-1]
     u1, u2 = rotate_axes(frame, w)
-    du1, du2 = rotate_axes_derivative(frame, w)
+    du1, du2 = rotate_axes_derivative(frame, w, (u1, u2))
     r = du1.shape[-1]
     shape = m.shape[:-1]
     eye = torch.eye(d, dtype=m.dtype, device=m.device).expand(*shape, d, d)

@@ -591,9 +591,8 @@ def _carry_over(data: Tensor, tol: float, index: Tensor, first: FitResult,
     stopping = Stopping(tol, criterion=options["criterion"], stall=options["stall"],
                         max_steps=options["max_steps"],
                         outlier_distance=options["loss_scale"] if options["loss"] != "l2" else None)
-    t, distances = field.measure(s, index=index)
-    evolved = EvolutionResult(family, s, t, distances, list(first.history), first.converged,
-                              first.reason, first.nfe)
+    evolved = EvolutionResult(family, s, first.t, first.distances, list(first.history),
+                              first.converged, first.reason, first.nfe)
     result = continue_on(field, evolved, stopping, dict(
         refine=True, refinement=options["refinement"],
         minimax_rounds=int(options["minimax_rounds"]), **extra, **engine), index=index)
