@@ -11,6 +11,11 @@ parameter of the biarc after primary i.  Segment ``3i`` is primary arc i, segmen
 ``3i + 1`` and ``3i + 2`` are the arcs of biarc i.  A point on a biarc depends on the
 ``2q + 1`` contiguous parameters ``(p_i, ℓ_i, p_{i+1})``, so the normal matrix is banded
 (cyclically for closed curves, which :meth:`band_order` folds into a band).
+
+The file is one class, the engine's whole interface for this family (evaluation, the
+written-out Jacobian, foot points, refinement, coarsening, windows, charts); its pieces
+share the state layout above, which is why they are not split across modules.  The
+geometry they call is :mod:`._geometry`'s.
 """
 
 from __future__ import annotations
@@ -21,9 +26,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from evolution import LocalJacobian, ShapeFamily
-from evolution.family import Window
-from evolution._spatial import candidate_pairs, closest_on_candidates, row_dot
+from evolution.engine import (LocalJacobian, ShapeFamily, Window, candidate_pairs, closest_on_candidates,
+                              row_dot)
 
 from . import _geometry as geo
 
@@ -135,13 +139,12 @@ class ArcSplineFamily(ShapeFamily):
             raise ValueError("a closed curve has no ends")
         if self.primaries == 1:
             # One arc: the arc through the new ends and the old middle point.
-            from ._init import three_point_arcs
 
             lo, hi = self.domain
             old = self.points(s, torch.tensor([lo, 0.5 * (lo + hi), hi], dtype=s.dtype, device=s.device))
             first = old[0] if start is None else torch.as_tensor(start).to(s)
             last = old[2] if end is None else torch.as_tensor(end).to(s)
-            m, h, k, frames = three_point_arcs(first[None], old[1][None], last[None])
+            m, h, k, frames = geo.three_point_arcs(first[None], old[1][None], last[None])
             family = self.with_frames(frames)
             return family, family.join(m, h, k, s.new_zeros(1, self.q - self.dim - 2), s.new_zeros(0))
         m, h, k, w, ell = self.split(s)
@@ -285,7 +288,7 @@ class ArcSplineFamily(ShapeFamily):
         where a lower bound of its distance (from a box about a ball holding it) does
         not exceed an upper bound of the point's distance to the curve (its distance to
         a segment end or middle, then to the closest point found first;
-        :func:`~evolution._spatial.candidate_pairs`).  ``exhaustive=True`` tests every
+        :func:`~evolution.engine.candidate_pairs`).  ``exhaustive=True`` tests every
         segment (the paper's Remark 3; the reference).
         """
         ctl = self.controls(s)

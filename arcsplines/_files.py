@@ -3,7 +3,7 @@ engine's :class:`evolution.FamilyTools` for this family)."""
 
 from __future__ import annotations
 
-from evolution._cli import FamilyTools
+from evolution.io import FamilyTools
 
 from ._family import ArcSplineFamily
 from ._fit import fit

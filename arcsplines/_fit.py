@@ -8,9 +8,9 @@ import warnings
 
 import torch
 
-import evolution
-from evolution import OUTLIER_REACH, FitResult, GaussNewtonField, Stopping
-from evolution._robust import check_loss
+from evolution import engine, fitting
+from evolution.engine import FitResult, GaussNewtonField, Stopping, check_loss
+from evolution.fitting import OUTLIER_REACH
 
 from ._init import initial_spline, spline_from_runs
 from ._merge import MERGE_WEIGHT, merge_biarcs, polish_merges, straighten_primaries, tangent_lines
@@ -37,29 +37,29 @@ PAPER_METHOD = dict(refinement="paper", coarsen=False, merge=False, minimax_roun
 
 def bounding_box_diameter(points) -> float:
     """Diagonal of the axis-aligned bounding box of ``points: (M, d)``."""
-    data = evolution.as_points(points, min_points=1)
+    data = engine.as_points(points, min_points=1)
     return float((data.max(0).values - data.min(0).values).norm())
 
 
 def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = None,
-        corners: bool | None = None, corner_angle: float = evolution.CORNER_ANGLE,
+        corners: bool | None = None, corner_angle: float = fitting.CORNER_ANGLE,
         refinement: str = "bulk", coarsen: bool = True, merge: bool = True,
         minimax_rounds: int = 0, minimax_steps: int = MINIMAX_STEPS, line_search: bool = True, adaptive_damping: bool = True,
-        criterion: str = "max", max_steps: int = 500, method: str = evolution.EXPLICIT,
+        criterion: str = "max", max_steps: int = 500, method: str = engine.EXPLICIT,
         max_move=_AUTO, damping: float = 1e-6, pin_ends: float = 1.0, refine: bool = True,
-        stall: float = 1e-3, patience: int | None = None, solver: str = "auto", thin_points: int | None = evolution.THIN_POINTS,
+        stall: float = 1e-3, patience: int | None = None, solver: str = "auto", thin_points: int | None = fitting.THIN_POINTS,
         reference: bool = False, loss: str = "l2", loss_scale: float | None = None,
         warn: bool = True, **evolve_options) -> FitResult:
     """Fit a G1 circular arc spline to ordered points, to a tolerance, with few pieces.
 
     The initial curve follows the data's shape: the data are split into the longest runs
-    that one arc or line fits within ``tol`` (:func:`evolution.segment_runs`), one
+    that one arc or line fits within ``tol`` (:func:`evolution.fitting.segment_runs`), one
     segment per run, joined G1 (:func:`spline_from_runs`).  The evolution's Euler step is
     a Gauss–Newton step for orthogonal distance regression (Sections 3.2, 4 of the
     paper); every segment of a stable curve that breaks the tolerance is split (``"bulk"``);
     once the tolerance is met, primary arcs are removed while it still holds
     (``coarsen``).  Where the data turn by more than ``corner_angle`` between two runs,
-    the fit splits into G1 pieces joined G0 there (``corners``; :class:`evolution.CompositeCurve`).
+    the fit splits into G1 pieces joined G0 there (``corners``; :class:`evolution.fitting.CompositeCurve`).
 
     With ``primary_arcs`` the start is the paper's (Section 3.1: that many primary arcs
     through data triples, whatever the shape); add ``**PAPER_METHOD`` (three arcs per
@@ -68,7 +68,7 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     Args:
         points: ``(M, 2)`` or ``(M, 3)`` ordered data (array-like).
         tol: the largest allowed error in data units; default ``1e-3`` × the data's
-            extent (:func:`evolution.extent`, rotation invariant).  With ``criterion="max"``
+            extent (:func:`evolution.engine.extent`, rotation invariant).  With ``criterion="max"``
             every data point must lie within ``tol`` of the curve; with
             ``"mean_per_segment"`` (the paper's ε) the mean error of the points on each arc.
         closed: fit a closed curve (Remark 2); a last point equal to the first is dropped.
@@ -78,7 +78,7 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
             has none); ``False`` forces one G1 curve, which reports honestly when it
             cannot meet the tolerance.
         corner_angle: tangent jump (radians) between neighbouring runs' arcs above which
-            their joint is a corner (see :data:`evolution.CORNER_ANGLE`).
+            their joint is a corner (see :data:`evolution.fitting.CORNER_ANGLE`).
         refinement: ``"bulk"`` (every violating segment per round) or ``"paper"`` (the
             three arcs with the largest errors, Section 3.4).
         coarsen: remove primary arcs while the tolerance holds, once it is met.
@@ -91,12 +91,12 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         minimax_steps: where a stable curve misses the tolerance by less than twice, up
             to this many linear programs move it towards the smallest largest error of its
             topology before more segments are added, and in each coarsening trial
-            (:func:`evolution.minimax_polish`); 0: off.
+            (:func:`evolution.fitting.minimax_polish`); 0: off.
         line_search: halve explicit steps that do not lower the sum of squared errors
             (the paper's Euler steps may raise it; on staircase or noisy data they
             wandered far from the data).
         adaptive_damping: raise the damping where steps must be cut short, lower it again
-            after whole steps (Levenberg–Marquardt; see :func:`evolution.evolve`).
+            after whole steps (Levenberg–Marquardt; see :func:`evolution.engine.evolve`).
         max_steps: budget of evolution steps, refinements included (the paper's δ).
         method: ``"explicit"`` (Euler with the step control of eq. 23) or a torchdiffeq
             solver name (``"euler"``, ``"rk4"``, ``"dopri5"``, ...).
@@ -108,34 +108,34 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         refine: allow adaptive refinement.
         stall: relative decrease of the mean error below which the curve is stable.
         patience: the curve is also stable once its largest error has not improved for
-            this many steps (see :class:`evolution.Stopping`).  ``None`` (default): the
+            this many steps (see :class:`evolution.engine.Stopping`).  ``None`` (default): the
             mean error alone decides; with 3 the 10,000-point helix takes half the time,
             but on the bench's helix and trefoil the earlier refinements cost pieces
             that coarsening did not take back.
         solver: normal-equation solver, ``"auto"``, ``"dense"`` or ``"banded"``.
         thin_points: with more points than this, the shape start fits a subsample first
-            (every k-th point, as dense as the runs need; :func:`evolution.thinned_runs`),
+            (every k-th point, as dense as the runs need; :func:`evolution.fitting.thinned_runs`),
             then measures, and where need be evolves, the curve against all points;
             ``None`` fits all points throughout.  The paper's start uses all points.
         reference: the paper-faithful reference path, for checking the fast one: every
             segment tested for every foot point, dense normal equations, all points
             throughout (``thin_points=None``).  Slow: O(M · S) per step.
         loss: ``"l2"`` (least squares: every point counts, the default), ``"huber"`` or
-            ``"tukey"``: a robust fit (:mod:`evolution._robust`).  Points farther than
+            ``"tukey"``: a robust fit (:mod:`evolution.fitting`).  Points farther than
             ``loss_scale`` from the curve are outliers (``FitResult.outliers``): Tukey's
             loss gives them no pull, Huber's a bounded one, the start is taken from the
             points that do not stand off their neighbours
-            (:func:`evolution.suspect_points`), and the tolerance is judged on the rest.
+            (:func:`evolution.fitting.suspect_points`), and the tolerance is judged on the rest.
         loss_scale: the loss's scale c in data units; default ``OUTLIER_REACH`` (3) × tol.
         warn: warn when the tolerance is not met, or when the curve strays from the
             data farther than a sound fit could (``FitResult.stray``).
-        evolve_options: passed to :func:`evolution.evolve`: ``options``, ``rtol``, ``atol``
+        evolve_options: passed to :func:`evolution.engine.evolve`: ``options``, ``rtol``, ``atol``
             and ``window`` of a torchdiffeq method, ``line_search``, ``schedule``, and
             ``observer(record, family, s)`` after every state.
 
     Returns:
-        :class:`evolution.FitResult` whose ``curve`` is an :class:`ArcSpline`, or with
-        corners an :class:`evolution.CompositeCurve` of arc splines (``result.corners``
+        :class:`evolution.engine.FitResult` whose ``curve`` is an :class:`ArcSpline`, or with
+        corners an :class:`evolution.fitting.CompositeCurve` of arc splines (``result.corners``
         lists the G0 joints); ``result.pieces()`` merges segments on one circle or line.
 
     Raises:
@@ -143,8 +143,8 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     """
     arguments = {k: v for k, v in locals().items() if k not in ("points", "evolve_options")}
     started = time.perf_counter()
-    data = evolution.as_points(points, dims=(2, 3), min_points=3)
-    size = evolution.extent(data)
+    data = engine.as_points(points, dims=(2, 3), min_points=3)
+    size = engine.extent(data)
     if not size > 0:
         raise ValueError("points are all identical: no curve to fit")
     if closed and float((data[0] - data[-1]).norm()) <= 1e-12 * size:
@@ -153,7 +153,7 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     if not tol > 0:
         raise ValueError(f"tol must be positive, got {tol}")
     if warn:
-        evolution.warn_if_below_resolution(data, tol, "arcsplines.fit")
+        engine.warn_if_below_resolution(data, tol, "arcsplines.fit")
     if check_loss(loss) != "l2" and loss_scale is None:
         scale = OUTLIER_REACH * tol
 
@@ -161,7 +161,7 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
             options = dict(arguments, tol=tol, loss_scale=scale, warn=False)
             return fit(inliers, **options, **evolve_options)
 
-        return evolution.fit_robust(data, tol, closed, fit_points, scale, "arcsplines.fit", warn,
+        return fitting.fit_robust(data, tol, closed, fit_points, scale, "arcsplines.fit", warn,
                                     started)
     if primary_arcs is not None and corners:
         raise ValueError("corners need the start from the data's shape (primary_arcs=None)")
@@ -190,18 +190,18 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
         primaries = int(primary_arcs)
         family, s = initial_spline(data, primaries, closed)
         return moved(_evolve(data, family, s, tol, started, warn, settings))
-    index, runs = evolution.thinned_runs(data, tol, closed, corner_angle if corners is not False else None,
+    index, runs = fitting.thinned_runs(data, tol, closed, corner_angle if corners is not False else None,
                                          thin_points)
     if runs.noisy and warn:
         warnings.warn(f"arcsplines.fit: the data scatter about as much as the tolerance "
                       f"{tol:.3g} or more (most runs of one arc hold four points or fewer); "
                       f"a smooth curve within it may not exist", RuntimeWarning, stacklevel=2)
-    corner_points = evolution.locate_corners(data, index, runs.corner_points, closed)
+    corner_points = fitting.locate_corners(data, index, runs.corner_points, closed)
     if corner_points:
         def piece(points):
             return _fit_open_piece(points, tol, settings)
         vertices = runs.corner_vertices if len(corner_points) == len(runs.corner_points) else None
-        return moved(evolution.fit_with_corners(data, corner_points, closed, piece, tol,
+        return moved(fitting.fit_with_corners(data, corner_points, closed, piece, tol,
                                                 "arcsplines.fit", warn, started, vertices))
     sub = data[index]
     family, s = spline_from_runs(_run_sequence(sub, runs), runs, closed)
@@ -219,7 +219,7 @@ def _run_sequence(data, runs):
 def _fit_open_piece(points, tol, settings) -> FitResult:
     """One G1 piece between corners (an open curve with its ends pinned to them)."""
     started = time.perf_counter()
-    index, runs = evolution.thinned_runs(points, tol, False, None, settings["thin_points"])
+    index, runs = fitting.thinned_runs(points, tol, False, None, settings["thin_points"])
     sub = points[index]
     family, s = spline_from_runs(sub, runs, False)
     return _evolve(sub, family, s, tol, started, False, settings, full=points, index=index)
@@ -238,13 +238,13 @@ def _merge_refit(field, stopping, settings, data, tol, steps):
 
         merge_field = field.replace(family=family, data=data, frozen=frozen,
                                     regularizers=tuple(field.regularizers) + (rows,))
-        evolved = evolution.evolve(merge_field, start,
+        evolved = engine.evolve(merge_field, start,
                                    stopping=dataclasses.replace(stopping, max_steps=MERGE_STEPS),
                                    max_move=settings.get("max_move"),
                                    line_search=settings.get("line_search", False),
                                    adaptive_damping=settings.get("adaptive_damping", False))
         fam = evolved.family
-        s_new = evolution.minimax_polish(fam, evolved.s, data, steps, target=tol, frozen=frozen,
+        s_new = fitting.minimax_polish(fam, evolved.s, data, steps, target=tol, frozen=frozen,
                                          equality=lambda state: equality(fam, state))[0]
         return fam, s_new
     return refit
@@ -252,7 +252,7 @@ def _merge_refit(field, stopping, settings, data, tol, steps):
 
 def _evolve(data, family, s, tol, started, warn, settings, full=None, index=None) -> FitResult:
     """Evolve ``s`` against ``data``; where ``data`` is the subsample ``full[index]``,
-    measure the result on ``full`` and fit on (:func:`evolution.continue_on`) if the
+    measure the result on ``full`` and fit on (:func:`evolution.fitting.continue_on`) if the
     tolerance fails there."""
     settings = dict(settings)
     settings.pop("thin_points", None)
@@ -266,12 +266,12 @@ def _evolve(data, family, s, tol, started, warn, settings, full=None, index=None
                         max_steps=settings.pop("max_steps"), patience=settings.pop("patience"),
                         outlier_distance=scale if robust else None)
     merge = settings.pop("merge")
-    result = evolution.fit(field, s, stopping=stopping, **settings)
+    result = fitting.fit(field, s, stopping=stopping, **settings)
     if merge and result.converged and stopping.criterion == "max":
         # A robust fit's outliers (beyond its loss scale) do not hold back a merge.
         kept = data[result.distances <= scale] if robust else data
         s_merged = straighten_primaries(result.family, result.s, kept, tol)
-        size = evolution.extent(data)
+        size = engine.extent(data)
         s_merged = merge_biarcs(result.family, s_merged, kept, tol, size)
         s_lined, lined = tangent_lines(result.family, s_merged, kept, tol, size)
         if bool(lined.any()):
@@ -286,8 +286,8 @@ def _evolve(data, family, s, tol, started, warn, settings, full=None, index=None
             result.t = result.family.foot_points(s_merged, data)
             result.distances = (result.family.points(s_merged, result.t) - data).norm(dim=1)
     if full is not None and full.shape[0] != data.shape[0]:
-        result = evolution.continue_on(field.replace(family=result.family, data=full), result,
+        result = fitting.continue_on(field.replace(family=result.family, data=full), result,
                                        stopping, settings, index=index)
         data = full
-    return evolution.fit_result(ArcSpline(result.family, result.s), result, started, data, tol,
+    return engine.fit_result(ArcSpline(result.family, result.s), result, started, data, tol,
                                 "arcsplines.fit", warn)

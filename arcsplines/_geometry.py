@@ -8,10 +8,12 @@ work the same under ``torch.func.vmap``; ``d`` is 2 or 3.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
-from evolution._spatial import row_dot
+from evolution.engine import row_dot
 
 _TINY = 1e-300
 
@@ -445,3 +447,45 @@ def split_arcs(a: Tensor, c: Tensor, b: Tensor, w: Tensor, u: Tensor):
     first = (a, q1h / q1w[..., None], joint, q1w / q2w.sqrt())
     second = (joint, r1h / r1w[..., None], b, r1w / q2w.sqrt())
     return first, second
+
+
+#: Largest half sweep of an initial primary arc; a primary arc must stay below a
+#: semicircle, so a triple that would need more gets the flatter arc of this angle.
+MAX_HALF_SWEEP = 0.45 * math.pi
+
+
+def three_point_arcs(start: Tensor, through: Tensor, end: Tensor):
+    """Primary shape parameters of the arcs from ``start`` to ``end`` through ``through``.
+
+    Args:
+        start, through, end: ``(n, d)``.
+
+    Returns:
+        ``m (n, d), h (n,), k (n,), frames (n, d, d)`` with the arc's chart at w = 0.
+    """
+    m = 0.5 * (start + end)
+    half = 0.5 * (start - end).norm(dim=-1)
+    if bool((half <= 0).any()):
+        raise ValueError("an initial primary arc would have coincident end points: the data "
+                         "repeat points, or the path turns back on itself along one line or "
+                         "circle (which one run cannot follow; fit the two ways as separate "
+                         "open curves)")
+    e1 = _unit(start - end)
+    to_start, to_end = start - through, end - through
+    side = (through - m) - _dot(through - m, e1)[:, None] * e1
+    if start.shape[1] == 2:
+        e2 = perp2(e1)
+        turn = to_start[:, 0] * to_end[:, 1] - to_start[:, 1] * to_end[:, 0]
+        sign = torch.sign(_dot(side, e2))
+    else:
+        straight = side.norm(dim=-1) <= 1e-14 * half
+        e2 = torch.where(straight[:, None], any_perpendicular(e1), _unit(side))
+        turn = cross(to_start, to_end).norm(dim=-1)
+        sign = torch.ones_like(half)
+    # The inscribed angle at `through` is π − φ, so tan φ = |u × v| / (−u · v).
+    dot = _dot(to_start, to_end)
+    cap = math.tan(MAX_HALF_SWEEP)
+    tan_phi = torch.where(dot < 0, turn.abs() / (-dot).clamp(min=1e-300), torch.full_like(dot, cap))
+    tan_phi = tan_phi.clamp(max=cap)
+    k = sign * half * tan_phi
+    return m, half.sqrt(), k, frame_from_axes(e1, e2)

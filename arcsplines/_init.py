@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
 from . import _geometry as geo
-from ._family import ArcSplineFamily
+from ._family import MIN_WEIGHT, ArcSplineFamily
 
-__all__ = ["default_primaries", "initial_spline", "three_point_arcs"]
-
-#: Largest half sweep of an initial primary arc; a primary arc must stay below a
-#: semicircle, so a triple that would need more gets the flatter arc of this angle.
-MAX_HALF_SWEEP = 0.45 * math.pi
-
+__all__ = ["default_primaries", "initial_spline"]
 
 def default_primaries(num_points: int, closed: bool) -> int:
     """About one primary arc per 25 points (the paper's helix: 4 primaries, 10 arcs,
@@ -24,43 +17,6 @@ def default_primaries(num_points: int, closed: bool) -> int:
     if closed:
         return max(1, min(max(2, num_points // 25), num_points // 6))
     return max(1, min(max(1, num_points // 25), (num_points - 3) // 6 + 1))
-
-
-def three_point_arcs(start: Tensor, through: Tensor, end: Tensor):
-    """Primary shape parameters of the arcs from ``start`` to ``end`` through ``through``.
-
-    Args:
-        start, through, end: ``(n, d)``.
-
-    Returns:
-        ``m (n, d), h (n,), k (n,), frames (n, d, d)`` with the arc's chart at w = 0.
-    """
-    m = 0.5 * (start + end)
-    half = 0.5 * (start - end).norm(dim=-1)
-    if bool((half <= 0).any()):
-        raise ValueError("an initial primary arc would have coincident end points: the data "
-                         "repeat points, or the path turns back on itself along one line or "
-                         "circle (which one run cannot follow; fit the two ways as separate "
-                         "open curves)")
-    e1 = geo._unit(start - end)
-    to_start, to_end = start - through, end - through
-    side = (through - m) - geo._dot(through - m, e1)[:, None] * e1
-    if start.shape[1] == 2:
-        e2 = geo.perp2(e1)
-        cross = to_start[:, 0] * to_end[:, 1] - to_start[:, 1] * to_end[:, 0]
-        sign = torch.sign(geo._dot(side, e2))
-    else:
-        straight = side.norm(dim=-1) <= 1e-14 * half
-        e2 = torch.where(straight[:, None], geo.any_perpendicular(e1), geo._unit(side))
-        cross = geo.cross(to_start, to_end).norm(dim=-1)
-        sign = torch.ones_like(half)
-    # The inscribed angle at `through` is π − φ, so tan φ = |u × v| / (−u · v).
-    dot = geo._dot(to_start, to_end)
-    cap = math.tan(MAX_HALF_SWEEP)
-    tan_phi = torch.where(dot < 0, cross.abs() / (-dot).clamp(min=1e-300), torch.full_like(dot, cap))
-    tan_phi = tan_phi.clamp(max=cap)
-    k = sign * half * tan_phi
-    return m, half.sqrt(), k, geo.frame_from_axes(e1, e2)
 
 
 def initial_spline(data: Tensor, primaries: int, closed: bool = False):
@@ -94,7 +50,7 @@ def initial_spline(data: Tensor, primaries: int, closed: bool = False):
         idx = (j * (count - 1)) // intervals
     sub = data[idx]
     starts = sub[0::6][:primaries]
-    m, h, k, frames = three_point_arcs(starts, sub[1::6][:primaries], sub[2::6][:primaries])
+    m, h, k, frames = geo.three_point_arcs(starts, sub[1::6][:primaries], sub[2::6][:primaries])
     family = ArcSplineFamily(frames, closed)
     w = m.new_zeros(primaries, family.q - family.dim - 2)
     ctl_a, ctl_c, ctl_b, ctl_w = geo.primary_controls(m, h, k, w, frames)
@@ -182,7 +138,6 @@ def _best_biarc_lengths(data_seq: Tensor, spans, before, after, guess) -> Tensor
     ``before`` and ``after`` are the controls ``(a, c, b, w)`` of the primary arcs the
     biarcs join; a point of the span nearer to them than to the biarc is theirs (the
     spans of runs cut into equal parts hold a point or so of their neighbours)."""
-    from ._family import MIN_WEIGHT
 
     count = len(spans)
     # Every point of each span, or _SEARCH_POINTS of them where spans are longer (a span
@@ -242,7 +197,7 @@ def spline_from_runs(data_seq: Tensor, runs, closed: bool = False):
     starts, middles, ends, ranges = _target_points(runs, data_seq, pieces)
     count = starts.shape[0]
     prim = torch.arange(0, count, 3, device=starts.device)
-    m, h, k, frames = three_point_arcs(starts[prim], middles[prim], ends[prim])
+    m, h, k, frames = geo.three_point_arcs(starts[prim], middles[prim], ends[prim])
     family = ArcSplineFamily(frames, closed)
     w = m.new_zeros(prim.shape[0], family.q - family.dim - 2)
     ctl_a, ctl_c, ctl_b, ctl_w = geo.primary_controls(m, h, k, w, frames)

@@ -8,6 +8,9 @@ tolerance, and leaves the rest of the curve as it is.
 
 Straight runs: :func:`straighten_primaries` makes nearly straight primary arcs exact
 lines, and :func:`merge_biarcs` nearly straight biarc arcs, where the tolerance holds.
+
+The finishing pass is one sequence over the same biarc roots (the ℓ where an arc
+continues its neighbour), so it stays one module a little over 500 lines.
 """
 
 from __future__ import annotations

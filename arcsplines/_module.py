@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from evolution.curve import Curve
+from evolution.engine import Curve
 
 from . import _geometry as geo
 from . import _offset

@@ -1,44 +1,54 @@
-"""The evolution engine: fitting curves to ordered data by ds/dτ = F(s).
+"""Fitting curves to ordered data by an evolution process, ds/dτ = F(s).
 
-The engine knows only the :class:`ShapeFamily` interface.  Its pieces:
+Three layers, each a subpackage with a small public API of its own, imports only
+downward (a test keeps them so):
 
-- :class:`GaussNewtonField` — the vector field F (an ``nn.Module`` that torchdiffeq can
-  integrate): foot points, normal-plane projectors, normal equations, ṡ.
-- :func:`evolve` — explicit Euler with the step control of eq. (23), or any torchdiffeq
-  solver by name, under one :class:`Stopping` rule.
-- :func:`fit` — the outer loop: evolve to a stable curve, refine, repeat, coarsen.
-- :func:`minimax_polish` — sequential linear programs towards the smallest largest
-  error, where a least-squares curve misses the tolerance narrowly.
-- :func:`thinned_runs`, :func:`continue_on` — dense data fitted on a subsample first,
-  then measured (and evolved on) against all points.
+- :mod:`evolution.io` — files, formats, G-code, many curves and the command line (what a
+  user of the library calls beside a family's ``fit``);
+- :mod:`evolution.fitting` — the fitting strategy: runs and corners, the outer loop of
+  refinement and coarsening, dense data, the minimax polish, robust fits, curves with
+  corners;
+- :mod:`evolution.engine` — the family interface and what a family author calls: the
+  Gauss–Newton field, ``evolve``, the spatial search, diagnostics.
+
+The families (:mod:`arcsplines`, :mod:`phsplines`) program against the layers' public
+names.  This module holds the names a user of the library calls; every other name the
+engine exported when it was one flat package still resolves here (``evolution.evolve``,
+``evolution.segment_runs``, ...), from the layer it now lives in.
 """
 
-from ._evolve import (EXPLICIT, EvolutionResult, FitResult, StepRecord, Stopping, evolve,
-                      fit_result, solver_names)
-from ._fit import REFINEMENTS, continue_on, fit
-from ._minimax import MINIMAX_POINTS, minimax_polish
-from ._robust import LOSSES, OUTLIER_REACH, fit_robust, suspect_points
-from ._thin import RUN_POINTS, THIN_POINTS, locate_corners, thinned_runs
-from ._files import curve_from_dict, curve_to_dict, load_curve, read_points, save_curve, save_curves
-from ._export import write_dxf, write_svg
-from ._gcode import GcodeProgram, ToolPath, read_gcode, write_gcode
-from ._many import fit_many
-from ._cli import FamilyTools
-from ._composite import CompositeCurve, corner_pieces, fit_with_corners
-from ._segment import CORNER_ANGLE, Runs, circle_fit, segment_runs
-from ._field import FieldEvaluation, GaussNewtonField, Regularizer
-from ._data import as_points, densify, extent, grid_step, warn_if_below_resolution
-from ._diagnostics import polyline_distance, stray_distance
-from .curve import Curve
-from ._normal import solve_normal_equations
-from .family import LocalJacobian, SegmentStats, ShapeFamily
+from . import engine, fitting, io
+from .engine import (Curve, FitResult, extent, polyline_distance, solver_names,
+                     stray_distance)
+from .fitting import CompositeCurve
+from .io import (GcodeProgram, ToolPath, curve_from_dict, curve_to_dict, fit_many, load_curve,
+                 read_gcode, read_points, save_curve, save_curves, write_dxf, write_gcode, write_svg)
 
 __all__ = [
-    "curve_from_dict", "curve_to_dict", "load_curve", "read_points", "save_curve", "save_curves",
-    "write_dxf", "write_svg", "fit_many", "FamilyTools", "GcodeProgram", "ToolPath", "read_gcode", "write_gcode",
-    "CompositeCurve", "corner_pieces", "fit_with_corners", "EXPLICIT", "REFINEMENTS", "CORNER_ANGLE", "Runs", "circle_fit", "segment_runs", "Curve", "EvolutionResult", "FieldEvaluation", "FitResult", "GaussNewtonField",
-    "LocalJacobian", "Regularizer", "SegmentStats", "ShapeFamily", "StepRecord", "Stopping",
-    "as_points", "densify", "grid_step", "warn_if_below_resolution", "continue_on", "evolve", "extent", "fit", "fit_result", "locate_corners",
-    "MINIMAX_POINTS", "minimax_polish", "LOSSES", "OUTLIER_REACH", "fit_robust", "suspect_points", "RUN_POINTS", "THIN_POINTS", "thinned_runs", "polyline_distance",
-    "solve_normal_equations", "solver_names", "stray_distance",
+    # results and curves
+    "FitResult", "Curve", "CompositeCurve",
+    # files and formats
+    "read_points", "save_curve", "save_curves", "load_curve", "curve_to_dict",
+    "curve_from_dict", "write_svg", "write_dxf", "read_gcode", "write_gcode", "GcodeProgram",
+    "ToolPath",
+    # many curves
+    "fit_many",
+    # judging a fit
+    "stray_distance", "polyline_distance", "extent", "solver_names",
+    # the layers
+    "engine", "fitting", "io",
 ]
+
+# The names of the one flat package this was, by the layer that holds each now.
+_LAYER_OF = {name: layer for layer in (engine, fitting, io) for name in layer.__all__}
+
+
+def __getattr__(name: str):
+    layer = _LAYER_OF.get(name)
+    if layer is None:
+        raise AttributeError(f"module 'evolution' has no attribute {name!r}")
+    return getattr(layer, name)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(__all__) | set(_LAYER_OF))

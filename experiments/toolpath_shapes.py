@@ -1,5 +1,6 @@
 """Tool-path data for the arc-count benchmark (issue 7: fit to a tolerance with the
-fewest segments).
+fewest segments).  A catalogue of independent generators, one per shape, so it runs
+long without being one piece of logic.
 
 Every generator is deterministic (a fixed seed where there is noise) and returns ordered
 points ``(M, d)`` in float64; a closed shape never repeats its first point at the end.

@@ -18,8 +18,9 @@ curve is ``c(u) = (x0, y0) + ∫ z²``: PH cubics for ``k = 2``.  Public pieces:
 
 from ._family import PHSplineFamily
 from ._files import fit_many, load
-from ._fit import (fit, initial_line, initial_tangent, length_regularizer,
-                   tikhonov_regularizer)
+from ._field import length_regularizer, tikhonov_regularizer
+from ._fit import fit
+from ._start import initial_line, initial_tangent
 from ._knots import shape_knots
 from ._module import PHSpline
 

@@ -1,5 +1,6 @@
 """The planar PH-spline family: preimage B-spline z = α + iβ, hodograph z², curve by exact
-integration (Aigner, Šír, Jüttler, Section 4).
+integration (Aigner, Šír, Jüttler, Section 4).  One class, the engine's whole interface for
+this family, over one set of span polynomials (so it is not split across modules).
 
 Shape parameters (eq. 23): ``s = (x0, y0, α_0..α_{n-1}, β_0..β_{n-1})``, ``P = 2n + 2``.
 Curve parameter ``t ∈ [0, S]``: span ``j`` (the ``j``-th knot interval of positive length)
@@ -16,9 +17,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from evolution import LocalJacobian, SegmentStats, ShapeFamily
-from evolution._normal import least_squares
-from evolution._spatial import candidate_pairs, closest_on_candidates, first_minimum, row_dot
+from evolution.engine import (LocalJacobian, SegmentStats, ShapeFamily, candidate_pairs,
+                              closest_on_candidates, first_minimum, least_squares, row_dot)
 
 from ._bspline import (bernstein_from_power, conv_tensor, insert_knot, open_uniform_knots,
                        spans_of, validate_knots)

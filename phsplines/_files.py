@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from evolution._cli import FamilyTools
+from evolution.io import FamilyTools
 
 from ._family import PHSplineFamily
 from ._fit import fit

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from evolution import segment_runs
+from evolution.fitting import segment_runs
 
 __all__ = ["MAX_SPAN_TURN", "PH_CUBIC_ARC_ERROR", "shape_knots", "span_turn"]
 

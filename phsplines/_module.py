@@ -7,7 +7,7 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from evolution.curve import Curve
+from evolution.engine import Curve
 
 from ._family import PHSplineFamily, _poly_eval
 

@@ -55,7 +55,7 @@ def test_solver_reproduces_lstsq_with_regulariser_rows():
 def test_grouped_rows_assembled_in_chunks_reproduce_lstsq(monkeypatch, solver):
     """Rows summed per group chunk by chunk, groups met in several chunks and in any
     order (data whose feet wander back and forth along the curve)."""
-    import evolution._normal as normal
+    import evolution.engine._normal as normal
     monkeypatch.setattr(normal, "_CHUNK", 7)
     g = torch.Generator().manual_seed(3)
     m, d, p, groups = 60, 3, 12, 5

@@ -124,7 +124,7 @@ def test_runs_of_sparse_fillets_are_the_fillets_touching_the_sides(sides):
 
 
 def test_a_fillet_between_a_line_and_a_circle_is_found_exactly():
-    from evolution._fillet import fillet_between
+    from evolution.fitting._fillet import fillet_between
     import numpy as np
     # The x axis, then a fillet of radius 3 about (0, 3) through 90 degrees, then the
     # circle of radius 1 about (4, 3) that it touches (turning the same way) from (3, 3).

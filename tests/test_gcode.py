@@ -1,4 +1,4 @@
-"""G-code in and out (``evolution._gcode``), checked against the independent reference
+"""G-code in and out (``evolution.io``: ``_gcode_read``, ``_gcode_write``), checked against the independent reference
 reader ``tests/gcode_reader.py``."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import torch
 
 import arcsplines
 import phsplines
-from evolution._gcode import GcodeProgram, ToolPath, read_gcode, write_gcode
+from evolution.io import GcodeProgram, ToolPath, read_gcode, write_gcode
 
 import gcode_reader
 

@@ -18,7 +18,8 @@ import torch
 import phsplines
 from evolution import FitResult, extent
 from phsplines import PHSpline, PHSplineFamily
-from phsplines._fit import _fit_piece, subsample
+from phsplines._field import subsample
+from phsplines._fit import _fit_piece
 from phsplines._knots import shape_knots
 
 F64 = torch.float64
@@ -174,7 +175,7 @@ def dense_stray(curve: PHSpline, data: torch.Tensor, per_span: int = 50) -> floa
 
 
 def test_knot_stages_lead_by_insertion_from_two_spans_to_the_family():
-    from phsplines._fit import LINE_SPANS, _knot_stages
+    from phsplines._start import LINE_SPANS, _knot_stages
     for family in (PHSplineFamily(2, segments=50), PHSplineFamily(2, [0, 0, 0.1, 0.1, 0.3, 0.5, 0.8, 1, 1])):
         stages = _knot_stages(family)
         assert len(stages[0]) + 1 <= LINE_SPANS

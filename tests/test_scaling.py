@@ -11,9 +11,10 @@ import arcsplines
 import evolution
 import phsplines
 from arcsplines._init import initial_spline
-from evolution._segment import segment_runs
-from evolution._spatial import _FEW_PAIRS, candidate_pairs, row_dot
-from evolution._thin import stride_index
+from evolution.fitting import segment_runs
+from evolution.engine import candidate_pairs, row_dot
+from evolution.engine._spatial import _FEW_PAIRS
+from evolution.fitting import stride_index
 from experiments.helix import helix_points
 from experiments.paper_data import helix_turns_points
 
@@ -204,7 +205,7 @@ def _noisy_spiral(count: int = 600) -> torch.Tensor:
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_circle_fits_of_padded_runs_equal_fits_one_at_a_time(dim):
-    from evolution._segment import _circle_fit, _circle_fits, _windows
+    from evolution.fitting._circles import _circle_fit, _circle_fits, _windows
     data = (_noisy_spiral() if dim == 2 else helix_turns_points(12, 600)).numpy()
     g = torch.Generator().manual_seed(0)
     starts = torch.randint(0, 540, (40,), generator=g).numpy()
@@ -222,11 +223,11 @@ def test_circle_fits_of_padded_runs_equal_fits_one_at_a_time(dim):
 @pytest.mark.parametrize("case, block_runs", [("spiral", 256), ("spiral", 4), ("helix", 256)])
 def test_runs_searched_in_step_are_those_of_a_search_one_at_a_time(case, block_runs, monkeypatch):
     # A galloping search, one fit at a time, as the run search used to be.
-    from evolution import _segment
-    from evolution._segment import _greedy, _longest_runs, _window_fits
+    from evolution.fitting import _runs
+    from evolution.fitting._runs import _greedy, _longest_runs, _window_fits
     # Small blocks: the runs of each block's search must meet the runs carried into it
     # (data that are not periodic), and from there be the same.
-    monkeypatch.setattr(_segment, "_BLOCK_RUNS", block_runs)
+    monkeypatch.setattr(_runs, "_BLOCK_RUNS", block_runs)
     data = (_noisy_spiral() if case == "spiral" else helix_turns_points(40, 1000)).numpy()
     tol = 0.05
 
@@ -318,7 +319,8 @@ def test_held_parameters_get_no_velocity():
 
 def test_a_local_refinement_evolves_its_windows_and_holds_the_rest():
     from evolution import Stopping
-    from evolution._fit import _evolve_local, _record
+    from evolution.engine._evolve import _record
+    from evolution.fitting._fit import _evolve_local
 
     data, tol, family, s = _long_helix_fit()
     count = family.num_segments

@@ -14,8 +14,8 @@ from torch import Tensor
 
 import numpy as np
 
-from ._segment import (NOISE_RUN, Runs, _circle_fits, _model_deviations, _windows, segment_runs,
-                       typical_run)
+from ._circles import _circle_fits, _model_deviations, _windows
+from ._runs import NOISE_RUN, Runs, segment_runs, typical_run
 
 __all__ = ["THIN_POINTS", "RUN_POINTS", "thinned_runs", "locate_corners"]
 
@@ -56,7 +56,7 @@ def thinned_runs(data: Tensor, tol: float, closed: bool, corner_angle,
     subsample resolves) unless the runs are noise-limited (``Runs.noisy``, and no
     longer in points after a halving: denser noise is no better resolved).  A stride
     whose subsample the data between are far from (:func:`_between_deviation`) is kept
-    only where the data's own runs (:func:`~evolution._segment.typical_run`) are noise
+    only where the data's own runs (:func:`~evolution.fitting._runs.typical_run`) are noise
     or long enough for it.  ``max_points=None`` keeps every point.
 
     Returns:

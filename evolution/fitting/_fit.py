@@ -9,10 +9,10 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from ._evolve import EvolutionResult, StepRecord, Stopping, _record, _stable, evolve
-from ._field import GaussNewtonField
+from ..engine._evolve import EvolutionResult, StepRecord, Stopping, _record, _stable, evolve
+from ..engine._field import GaussNewtonField
+from ..engine.family import SegmentStats, ShapeFamily
 from ._minimax import minimax_polish
-from .family import SegmentStats, ShapeFamily
 
 __all__ = ["REFINEMENTS", "continue_on", "fit"]
 
@@ -70,7 +70,7 @@ def _windows_pay(family) -> bool:
 
 
 def _windows(family, s: Tensor, changed: Tensor) -> list | None:
-    """The :class:`~evolution.family.Window` s around the ``changed (S,)`` segments,
+    """The :class:`~evolution.engine.Window` s around the ``changed (S,)`` segments,
     or ``None`` (not a local change, or a family that has no windows)."""
     count = family.num_segments
     index = torch.nonzero(changed).flatten().cpu().tolist()

@@ -15,9 +15,9 @@ from typing import Callable, Sequence
 import torch
 from torch import Tensor, nn
 
-from ._diagnostics import stray_distance, stray_limit
-from ._evolve import FitResult, StepRecord
-from .curve import ArcLength
+from ..engine._diagnostics import stray_distance, stray_limit
+from ..engine._evolve import FitResult, StepRecord
+from ..engine.curve import ArcLength
 
 __all__ = ["CompositeCurve", "corner_pieces", "fit_with_corners"]
 

@@ -1,18 +1,11 @@
-"""Robust fitting: M-estimator losses on the orthogonal distances, and gross outliers.
+"""Robust fitting: a fit that no gross outlier steers, and the outliers it names.
 
-With ``loss="huber"`` or ``"tukey"`` the Gauss–Newton field weighs each data point's
-rows by ψ(d)/d of its current distance d (iteratively reweighted least squares, one
-reweighting per field evaluation), with the scale ``c`` of the loss:
-
-- Huber: ``ρ(d) = d²`` for ``d ≤ c``, ``2 c d − c²`` beyond (weights ``c / d``): far
-  points pull with a constant force instead of one that grows with their distance;
-- Tukey's biweight: ``ρ(d) = c²/3 (1 − (1 − (d/c)²)³)`` for ``d < c``, ``c²/3`` beyond
-  (weights ``(1 − (d/c)²)²``, 0 beyond c): points farther than c do not pull at all.
-
-The stopping rule then judges the tolerance on the points within c of the curve
-(:class:`~evolution.Stopping` ``outlier_distance``); the fits report the others as
-``FitResult.outliers``.  A shape-driven start must not follow an outlier either, so the
-fits take it from the points that :func:`suspect_points` does not suspect.
+The field's losses (:mod:`evolution.engine`: ``loss="huber"`` or ``"tukey"``, IRLS weights
+ψ(d)/d of each point's current distance) bound or remove the pull of far points.  The
+stopping rule then judges the tolerance on the points within the loss's scale c of the
+curve (:class:`~evolution.engine.Stopping` ``outlier_distance``); the fits report the
+others as ``FitResult.outliers``.  A shape-driven start must not follow an outlier either,
+so the fits take it from the points that :func:`suspect_points` does not suspect.
 """
 
 from __future__ import annotations
@@ -23,40 +16,13 @@ import warnings
 import torch
 from torch import Tensor
 
-__all__ = ["LOSSES", "OUTLIER_REACH", "fit_robust", "loss_weights", "loss_values", "suspect_points"]
+from ..engine._evolve import FitResult
 
-#: Names of the losses; ``"l2"`` is least squares (every point counts, the default).
-LOSSES = ("l2", "huber", "tukey")
+__all__ = ["OUTLIER_REACH", "fit_robust", "suspect_points"]
 
 #: The scale c of a robust loss, in tolerances: a point farther than this from the curve
 #: is an outlier (noise within the tolerance, at 3σ, stays well inside it).
 OUTLIER_REACH = 3.0
-
-
-def check_loss(loss: str) -> str:
-    if loss not in LOSSES:
-        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
-    return loss
-
-
-def loss_weights(distances: Tensor, loss: str, scale: float) -> Tensor:
-    """IRLS weights ``ψ(d)/d`` normalised to 1 at d = 0, ``(M,)``."""
-    if loss == "l2":
-        return torch.ones_like(distances)
-    u = distances / scale
-    if loss == "huber":
-        return torch.where(u <= 1, torch.ones_like(u), 1 / u.clamp(min=1))
-    return torch.where(u < 1, (1 - u * u) ** 2, torch.zeros_like(u))
-
-
-def loss_values(distances: Tensor, loss: str, scale: float) -> Tensor:
-    """ρ(d) ``(M,)``, equal to d² near 0 (so that losses compare with least squares)."""
-    if loss == "l2":
-        return distances ** 2
-    if loss == "huber":
-        return torch.where(distances <= scale, distances ** 2, 2 * scale * distances - scale ** 2)
-    u2 = (distances / scale).clamp(max=1) ** 2
-    return scale ** 2 / 3 * (1 - (1 - u2) ** 3)
 
 
 #: Above this fraction of suspect points the neighbour test says nothing (sparse data).
@@ -103,8 +69,6 @@ def fit_robust(data: Tensor, tol: float, closed: bool, fit_points, scale: float,
     Returns:
         :class:`~evolution.FitResult` over all of ``data`` (``t`` and ``distances``
         ``(M,)``), ``outliers`` the indices discounted."""
-    from ._evolve import FitResult  # the results module imports the field, which imports this
-
     started = time.perf_counter() if started is None else started
     suspects = suspect_points(data, scale, closed)
     if float(suspects.float().mean()) > MOST_SUSPECT:

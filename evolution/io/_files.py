@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ._composite import CompositeCurve
+from ..fitting._composite import CompositeCurve
 
 __all__ = ["FORMAT", "curve_to_dict", "curve_from_dict", "load_curve", "read_points",
            "save_curve", "save_curves"]

@@ -9,7 +9,7 @@ import torch
 from torch import Tensor, nn
 
 from ._normal import solve_normal_equations
-from ._robust import check_loss, loss_values, loss_weights
+from ._losses import check_loss, loss_values, loss_weights
 from ._spatial import row_dot
 from .family import ShapeFamily
 
@@ -58,7 +58,7 @@ class GaussNewtonField(nn.Module):
         data: ``(M, d)`` data points.
         damping: λ, dimensionless Tikhonov weight (relative to the mean diagonal of the
             normal matrix in the family's damping scales,
-            :meth:`~evolution.family.ShapeFamily.damping_scale`).
+            :meth:`~evolution.engine.ShapeFamily.damping_scale`).
         normal_weight: ω⊥.
         end_weight: ω_v.
         pin_ends: weight of two more rows for an open curve, ``|J(t_end) ṡ − (p − x(t_end))|²``
@@ -73,7 +73,7 @@ class GaussNewtonField(nn.Module):
             paper's reference path) instead of the family's exact pruned search.
         loss: ``"l2"`` (least squares), ``"huber"`` or ``"tukey"``: each point's rows are
             weighed by the loss's IRLS weight at its current distance
-            (:mod:`evolution._robust`), with scale ``loss_scale`` (data units).
+            (:mod:`evolution.engine._losses`), with scale ``loss_scale`` (data units).
         frozen: optional ``(P,)`` bool, parameters held fixed (ṡ = 0 there exactly): a
             local evolution moves a window of the curve against the data near it.
     """

@@ -35,7 +35,7 @@ from scipy.optimize import linprog
 from scipy.sparse.csgraph import connected_components
 from torch import Tensor
 
-from ._diagnostics import sampled_stray
+from ..engine._diagnostics import sampled_stray
 
 __all__ = ["MINIMAX_POINTS", "minimax_polish"]
 

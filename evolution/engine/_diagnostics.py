@@ -14,7 +14,7 @@ def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False,
                       near: Tensor | None = None) -> Tensor:
     """Distances ``(K,)`` of ``queries: (K, d)`` to the polyline through ``vertices: (M, d)``
     (closed: with the edge from the last vertex back to the first).  Exact, in time
-    linear in K + M (:func:`~evolution._spatial.candidate_pairs`); ``near (K,)``,
+    linear in K + M (:func:`~evolution.engine.candidate_pairs`); ``near (K,)``,
     optional, names a vertex near each query (a hint that saves the search for one)."""
     a = vertices
     b = torch.roll(vertices, -1, 0)

@@ -16,12 +16,12 @@ from typing import Callable
 
 import torch
 
-from ._data import densify
+from ..engine._data import densify
 from ._export import write_dxf, write_svg
 from ._files import read_points, save_curves
 from ._many import fit_many
 
-__all__ = ["GCODE_SUFFIXES", "POINT_SUFFIXES", "main"]
+__all__ = ["GCODE_SUFFIXES", "POINT_SUFFIXES", "FamilyTools", "main"]
 
 GCODE_SUFFIXES = (".gcode", ".gco", ".g", ".nc", ".ngc", ".tap")
 POINT_SUFFIXES = (".csv", ".txt", ".xyz", ".dat", ".npy")
@@ -128,7 +128,7 @@ def _fit_command(args, name: str, fit: Callable, segments: Callable[[int], dict]
         options.update(segments(args.segments))
     tol = GCODE_TOL if gcode and args.tol is None else args.tol
     if gcode:
-        from ._gcode import read_gcode
+        from ._gcode_read import read_gcode
 
         program = read_gcode(source)
         point_sets = [path.points for path in program.paths]
@@ -215,7 +215,7 @@ def _write(out: Path, results, met, point_sets, closed, program, args, tol) -> N
     elif suffix == ".png":
         _plot(out, results, point_sets)
     else:
-        from ._gcode import write_gcode
+        from ._gcode_write import write_gcode
 
         if program is not None:
             # A path whose fit missed the tolerance keeps its original moves.

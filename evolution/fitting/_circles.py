@@ -1,0 +1,309 @@
+"""One circle (or line) per run of ordered points: least-squares circle fits, batched.
+
+Thousands of runs of a few points each are fitted at once, padded to one length
+(:func:`_by_length`), in float64 numpy: numpy's per-call cost is a tenth of torch's at
+these sizes.  A fitted run is described by its *frame*, ``(centre, radius, normal,
+t_in, t_out, sweep, largest deviation)`` (:func:`_frames`); lines have ``radius = inf``.
+The run search (:mod:`._runs`) and the corners and fillets between runs
+(:mod:`._corners`) are built on it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+__all__ = ["circle_fit"]
+
+def _row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``Σ_k a[..., k] b[..., k]`` over a short last axis (d = 2 or 3), coordinate by
+    coordinate: numpy's reduction over so short a last axis is several times slower."""
+    out = a[..., 0] * b[..., 0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., k] * b[..., k]
+    return out
+
+
+def _row_norms(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(_row_dot(a, a))
+
+
+def _windows(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray):
+    """The runs ``seq[start..stop]`` (inclusive) padded to one length: points
+    ``(B, L, d)`` (a run's last point repeated) and ``mask (B, L)``."""
+    count = stops - starts + 1
+    offsets = np.arange(int(count.max()))
+    index = np.minimum(starts[:, None] + offsets, stops[:, None])
+    return seq[index], offsets < count[:, None]
+
+
+def _solve3(m: np.ndarray, r: np.ndarray):
+    """``m x = r`` for symmetric ``m (B, 3, 3)``, by Cramer's rule (numpy's batched
+    solve checks more than it computes on 3 × 3); ``ok (B,)`` where well conditioned."""
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m11, m12, m22 = m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
+    c00, c01, c02 = m11 * m22 - m12 * m12, m02 * m12 - m01 * m22, m01 * m12 - m02 * m11
+    c11, c12, c22 = m00 * m22 - m02 * m02, m01 * m02 - m00 * m12, m00 * m11 - m01 * m01
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    scale = np.maximum(np.maximum(np.abs(m00), np.abs(m11)), np.abs(m22))
+    r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.stack([c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
+                      c02 * r0 + c12 * r1 + c22 * r2], 1) / det[:, None]
+    return x, np.abs(det) > 1e-12 * scale ** 3
+
+
+def _least_squares(a: np.ndarray, b: np.ndarray, mask: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """``argmin |a x − b|`` over the rows in ``mask`` for each of ``a (B, L, 3)``,
+    ``b (B, L)`` (rows outside the mask zero), by the normal equations; the
+    minimum-norm solution where they are ill conditioned and the solution is
+    ``wanted (B,)``."""
+    at = np.swapaxes(a, 1, 2)
+    x, ok = _solve3(at @ a, (at @ b[..., None])[..., 0])
+    for i in np.flatnonzero(~ok & wanted):
+        x[i] = np.linalg.lstsq(a[i][mask[i]], b[i][mask[i]], rcond=None)[0]
+    return x
+
+
+def circle_fit(points: Tensor, iterations: int = 4, line_tol: float = 0.0):
+    """Least-squares circle or line through ``points: (L, d)`` (L ≥ 2).
+
+    In space the points are first projected into their best plane.  The circle is the
+    algebraic (Kåsa) fit refined by a few Gauss–Newton steps on the geometric distance;
+    a line (principal axis) is taken instead where it fits at least as well, or within
+    ``line_tol`` (a straight run stays a line, not a circle of huge radius), which also
+    covers collinear points.
+
+    Returns:
+        ``(centre (d,), radius (), normal, deviation (L,), direction (d,))``: the normal
+        is the plane's unit normal oriented by the sense of travel for d = 3 (zeros for a
+        line) and ``±1`` (counter-clockwise +1) as a ``(1,)`` tensor for d = 2;
+        ``deviation`` holds each point's distance to the fitted circle (or line),
+        out-of-plane part included; a line (``radius = inf``) passes through ``centre``
+        along the unit ``direction`` (oriented from the first point to the last).
+        Tensors of the dtype and device of ``points``.
+    """
+    out = _circle_fit(points.detach().cpu().numpy().astype(np.float64), iterations, line_tol)
+    return tuple(torch.as_tensor(np.asarray(x)).to(points) for x in out)
+
+
+def _circle_fit(points: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
+    """:func:`circle_fit` on a float64 array."""
+    mask = np.ones((1, points.shape[0]), dtype=bool)
+    centre, radius, normal, deviation, direction = _circle_fits(points[None], mask, iterations, line_tol)
+    return centre[0], radius[0], normal[0], deviation[0], direction[0]
+
+
+@np.errstate(all="ignore")  # degenerate runs (two points, collinear ones) give NaNs that are then lines
+def _circle_fits(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
+    """:func:`circle_fit` of many runs at once: ``points (B, L, d)`` float64, the points
+    of run b where ``mask[b]`` (the first ones, at least two).  The run search fits
+    thousands of runs of a few points each, where a call's cost is numpy's per-call
+    overhead, so they are fitted together.
+
+    Returns ``(centre (B, d), radius (B,), normal (B, d) or (B, 1), deviation (B, L),
+    direction (B, d))`` as numpy arrays, deviations zero outside the mask.
+    """
+    count_b, width, d = points.shape
+    w = mask.astype(np.float64)
+    count = w.sum(1)
+    centroid = (points * w[..., None]).sum(1) / count[:, None]
+    rel = (points - centroid[:, None]) * w[..., None]
+    if d == 3:
+        # The best plane: its axes are the principal directions (a right-handed frame, so
+        # that turning about the normal has the sense seen in-plane).
+        _, vectors = np.linalg.eigh(np.swapaxes(rel, 1, 2) @ rel)
+        e1, e2 = vectors[:, :, 2], vectors[:, :, 1]
+        plane_normal = np.cross(e1, e2)
+        axes = np.stack([e1, e2], 2)                                  # (B, 3, 2)
+        uv = rel @ axes
+        off_plane = _row_norms(rel - uv @ np.swapaxes(axes, 1, 2))
+    else:
+        axes = np.broadcast_to(np.eye(2), (count_b, 2, 2))
+        uv, off_plane, plane_normal = rel, np.zeros((count_b, width)), None
+    # The line: principal axis of the in-plane coordinates, from the first point to the last.
+    last = points[np.arange(count_b), count.astype(np.int64) - 1]
+    chord = ((last - points[:, 0])[:, None] @ axes)[:, 0]
+    _, vectors = np.linalg.eigh(np.swapaxes(uv, 1, 2) @ uv)
+    line_dir = np.where((count <= 2)[:, None], chord, vectors[:, :, 1])
+    line_dir = line_dir / np.maximum(_row_norms(line_dir), 1e-300)[:, None]
+    line_dir = np.where(((line_dir * chord).sum(1) < 0)[:, None], -line_dir, line_dir)
+    world_dir = (axes @ line_dir[..., None])[..., 0]
+    across = uv - (uv @ line_dir[..., None]) * line_dir[:, None]
+    line_dev = np.sqrt(_row_norms(across) ** 2 + off_plane ** 2) * w
+    line_max = line_dev.max(1)
+    scale = np.maximum(_row_norms(uv).max(1), 1e-300)
+    # Collinear to rounding: a line (a circle through them would be one of huge radius).
+    line = (count < 3) | (line_max <= np.maximum(line_tol, 1e-13 * scale))
+    x = uv / scale[:, None, None]
+    design = np.concatenate([x, np.ones((count_b, width, 1))], 2) * w[..., None]
+    sol = _least_squares(design, -_row_dot(x, x) * w, mask, ~line)
+    centre = -0.5 * sol[:, :2]
+    radius2 = (centre * centre).sum(1) - sol[:, 2]
+    line |= ~(radius2 > 0) | ~np.isfinite(radius2)
+    radius = np.sqrt(np.where(line, 1.0, radius2))
+    moving = ~line
+    for _ in range(iterations):  # geometric Gauss–Newton on (centre, radius)
+        if not moving.any():
+            break
+        diff = x - centre[:, None]
+        dist = np.maximum(_row_norms(diff), 1e-300)
+        jac = np.concatenate([-diff / dist[..., None], -np.ones((count_b, width, 1))], 2) * w[..., None]
+        step = _least_squares(jac, (radius[:, None] - dist) * w, mask, moving)
+        moving &= np.isfinite(step).all(1)
+        step = np.where(moving[:, None], step, 0.0)
+        centre, radius = centre + step[:, :2], radius + step[:, 2]
+        # Gauss–Newton converges quadratically: after a step of 1e-8 (of the run's
+        # size) the circle is exact to rounding, and a further step changes nothing.
+        moving &= np.abs(step).max(1) >= 1e-8
+    radius = np.abs(radius)
+    in_plane = np.abs(_row_norms(x - centre[:, None]) - radius[:, None]) * scale[:, None]
+    circle_dev = np.sqrt(in_plane ** 2 + off_plane ** 2) * w
+    line |= ~np.isfinite(circle_dev).all(1) | ~(circle_dev.max(1) < line_max)
+    centre_uv = centre * scale[:, None]
+    # Sense of turning: the sign of the signed area swept about the centre.
+    rel_c = uv - centre_uv[:, None]
+    pairs = w[:, :-1] * w[:, 1:]
+    turn = ((rel_c[:, :-1, 0] * rel_c[:, 1:, 1] - rel_c[:, :-1, 1] * rel_c[:, 1:, 0]) * pairs).sum(1)
+    sense = np.where(turn >= 0, 1.0, -1.0)
+    normal = plane_normal * sense[:, None] if d == 3 else sense[:, None]
+    centre_world = centroid + (axes @ centre_uv[..., None])[..., 0]
+    return (np.where(line[:, None], centroid, centre_world), np.where(line, np.inf, radius * scale),
+            np.where(line[:, None], 0.0, normal), np.where(line[:, None], line_dev, circle_dev),
+            world_dir)
+
+
+def _arc_frames(points: np.ndarray, mask: np.ndarray, centre, radius, normal, direction):
+    """Unit tangents ``(B, d)`` at the first and last point and the swept angles ``(B,)``
+    of the fitted arcs (or lines) of runs ``points (B, L, d)``, ``mask (B, L)``."""
+    count_b, _, d = points.shape
+    last = mask.sum(1) - 1
+    rel = points - centre[:, None]
+
+    def tangent(r):
+        t = normal[:, :1] * np.stack([-r[:, 1], r[:, 0]], 1) if d == 2 else np.cross(normal, r)
+        return t / np.maximum(_row_norms(t), 1e-300)[:, None]
+
+    line = ~np.isfinite(radius)
+    with np.errstate(invalid="ignore"):
+        t_in = np.where(line[:, None], direction, tangent(rel[:, 0]))
+        t_out = np.where(line[:, None], direction, tangent(rel[np.arange(count_b), last]))
+        # The swept angle accumulates the turning between consecutive points (arcs up to 360°).
+        sweep = np.where(line, 0.0, np.abs((_turning(rel, normal) * mask[:, 1:]).sum(1)))
+    return t_in, t_out, sweep
+
+
+def _turning(rel: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Signed angles ``(B, L − 1)`` turned about a circle's centre between consecutive
+    points ``rel (B, L, d)`` (relative to the centre), in the sense of ``normal (B, ·)``."""
+    if rel.shape[2] == 2:
+        cross = normal[:, :1] * (rel[:, :-1, 0] * rel[:, 1:, 1] - rel[:, :-1, 1] * rel[:, 1:, 0])
+    else:
+        cross = _row_dot(np.cross(rel[:, :-1], rel[:, 1:]), normal[:, None])
+    return np.arctan2(cross, _row_dot(rel[:, :-1], rel[:, 1:]))
+
+
+# Runs are fitted in one group while the padded points are at most this many times the
+# points, or this many in all (a group's call costs about as much as a thousand padded
+# points), else in groups of like length.
+_PADDING = 4
+_ONE_GROUP = 2000
+
+
+def _by_length(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray):
+    """The runs ``seq[start..stop]`` padded to one length, in one group where the padding
+    costs little (:data:`_PADDING`, :data:`_ONE_GROUP`), else in groups of like length:
+    ``(selection, points (B, L, d), mask (B, L))`` for each group."""
+    count = stops - starts + 1
+    if not count.size:
+        return
+    size = np.ceil(np.log2(np.maximum(count, 2))).astype(np.int64)
+    if count.shape[0] * int(count.max()) <= _PADDING * int(count.sum()) + _ONE_GROUP:
+        size = np.zeros_like(size)
+    for value in np.unique(size):
+        sel = np.flatnonzero(size == value)
+        yield (sel, *_windows(seq, starts[sel], stops[sel]))
+
+
+def _angle(a: Tensor, b: Tensor) -> float:
+    """The angle between unit vectors ``a, b (d,)``."""
+    return float(_angles(a[None], b[None])[0])
+
+
+def _angles(a: Tensor, b: Tensor) -> Tensor:
+    """The angles ``(R,)`` between unit vectors ``a, b (R, d)``, row by row."""
+    if a.shape[1] == 2:
+        sin = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).abs()
+    else:
+        sin = torch.linalg.cross(a, b, dim=1).norm(dim=1)
+    return torch.atan2(sin, (a * b).sum(1).clamp(-1, 1))
+
+
+def _model_deviations(points: np.ndarray, centre, radius, normal, direction) -> np.ndarray:
+    """Distances ``(B, L)`` of ``points (B, L, d)`` to fitted circles or lines (the
+    first, second, third and fifth results of :func:`_circle_fits`)."""
+    rel = points - centre[:, None]
+    line = ~np.isfinite(radius)
+    to_line = _row_norms(rel - (rel @ direction[..., None]) * direction[:, None])
+    finite = np.where(line, 0.0, radius)[:, None]
+    if points.shape[2] == 3:
+        off = (rel @ normal[..., None])[..., 0]
+        in_plane = _row_norms(rel - off[..., None] * normal[:, None])
+        to_circle = np.sqrt((in_plane - finite) ** 2 + off ** 2)
+    else:
+        to_circle = np.abs(_row_norms(rel) - finite)
+    return np.where(line[:, None], to_line, to_circle)
+
+
+def _frames(seq: np.ndarray, spans, tol: float) -> list[tuple]:
+    """The fits of runs ``seq[a..b]`` for ``(a, b)`` in ``spans`` (numpy): each
+    ``(centre, radius, normal, t_in, t_out, sweep, largest deviation)``."""
+    return list(zip(*_stacked_frames(seq, spans, tol)))
+
+
+def _stacked_frames(seq: np.ndarray, spans, tol: float) -> tuple[np.ndarray, ...]:
+    """:func:`_frames` as seven arrays of one row per run: ``centre (R, d), radius (R,),
+    normal (R, d or 1), t_in (R, d), t_out (R, d), sweep (R,), deviation (R,)``."""
+    starts = np.array([a for a, _ in spans], dtype=np.int64)
+    stops = np.array([b for _, b in spans], dtype=np.int64)
+    count, d = starts.shape[0], seq.shape[1]
+    out = [np.zeros((count, d)), np.zeros(count), np.zeros((count, d if d == 3 else 1)),
+           np.zeros((count, d)), np.zeros((count, d)), np.zeros(count), np.zeros(count)]
+    for sel, points, mask in _by_length(seq, starts, stops):
+        centre, radius, normal, deviation, direction = _circle_fits(points, mask, line_tol=tol)
+        t_in, t_out, sweep = _arc_frames(points, mask, centre, radius, normal, direction)
+        for target, value in zip(out, (centre, radius, normal, t_in, t_out, sweep, deviation.max(1))):
+            target[sel] = value
+    return tuple(out)
+
+
+def _projected(points: Tensor, centre: Tensor, radius: Tensor, normal: Tensor, t_in: Tensor) -> Tensor:
+    """:func:`_project` of ``points (R, d)``, each onto its own run's circle or line
+    (``centre (R, d), radius (R,), normal (R, ·), t_in (R, d)``)."""
+    rel = points - centre
+    line = ~torch.isfinite(radius)
+    on_line = centre + (rel * t_in).sum(1, keepdim=True) * t_in
+    if points.shape[1] == 3:
+        rel = rel - (rel * normal).sum(1, keepdim=True) * normal
+    on_circle = centre + torch.where(line, 0.0, radius)[:, None] * rel / rel.norm(dim=1, keepdim=True).clamp(min=1e-300)
+    return torch.where(line[:, None], on_line, on_circle)
+
+
+def _described(frame, like: Tensor):
+    """A run's fit (:func:`_frames`) as tensors of the dtype and device of ``like``."""
+    return tuple(torch.as_tensor(np.asarray(x, dtype=np.float64)).to(like) for x in frame)
+
+
+def _describe(points: Tensor | np.ndarray, tol: float, like: Tensor | None = None):
+    """The fit of one run ``points (L, d)`` (:func:`_frames`) as tensors of the dtype
+    and device of ``like`` (or ``points``)."""
+    like = points if like is None else like
+    if isinstance(points, Tensor):
+        points = points.detach().cpu().numpy().astype(np.float64)
+    return _described(_frames(points, [(0, points.shape[0] - 1)], tol)[0], like)
+
+
+def _project(point: Tensor, described) -> Tensor:
+    """``point (d,)`` projected onto a run's fitted circle or line (:func:`_describe`)."""
+    return _projected(point[None], *(x[None] for x in described[:4]))[0]
