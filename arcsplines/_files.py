@@ -9,7 +9,7 @@ from ._family import ArcSplineFamily
 from ._fit import fit
 from ._module import ArcSpline
 
-__all__ = ["fit_many", "load", "main"]
+__all__ = ["fit_many", "load", "main", "weld_gcode"]
 
 
 def _segments(count: int) -> dict:
@@ -19,4 +19,4 @@ def _segments(count: int) -> dict:
 
 _TOOLS = FamilyTools(fit, {"ArcSpline": (ArcSpline, ArcSplineFamily)}, name="arcsplines",
                      family_help="G1 circular arc splines (arcs and lines)", segments=_segments)
-load, fit_many, main = _TOOLS.load, _TOOLS.fit_many, _TOOLS.main
+load, fit_many, main, weld_gcode = _TOOLS.load, _TOOLS.fit_many, _TOOLS.main, _TOOLS.weld_gcode

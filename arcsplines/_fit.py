@@ -143,7 +143,7 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     """
     arguments = {k: v for k, v in locals().items() if k not in ("points", "evolve_options")}
     started = time.perf_counter()
-    data = engine.as_points(points, dims=(2, 3), min_points=3)
+    data = engine.as_points(points, dims=(2, 3), min_points=2)
     size = engine.extent(data)
     if not size > 0:
         raise ValueError("points are all identical: no curve to fit")
@@ -186,6 +186,19 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
                     patience=patience, solver=solver, thin_points=thin_points,
                     exhaustive_search=bool(reference), loss=loss, loss_scale=loss_scale,
                     **evolve_options)
+    if data.shape[0] <= 3 and not closed:
+        # Two points are their line; three the arc (or line) through them, or where the
+        # path turns at the middle one by more than a corner, two lines meeting there.
+        turn = _turn(data[1] - data[0], data[-1] - data[1])
+        if data.shape[0] == 3 and corners is not False and turn > corner_angle:
+            def side(points):
+                return fit(points, tol=tol, warn=False)
+            return moved(fitting.fit_with_corners(data, [1], False, side, tol, "arcsplines.fit",
+                                                  warn, started))
+        if data.shape[0] == 2 or turn <= corner_angle:
+            through = data if data.shape[0] == 3 else torch.stack([data[0], data.mean(0), data[1]])
+            family, s = initial_spline(through, 1, False)
+            return moved(_evolve(data, family, s, tol, started, warn, settings))
     if primary_arcs is not None:
         primaries = int(primary_arcs)
         family, s = initial_spline(data, primaries, closed)
@@ -206,6 +219,12 @@ def fit(points, tol=None, *, closed: bool = False, primary_arcs: int | None = No
     sub = data[index]
     family, s = spline_from_runs(_run_sequence(sub, runs), runs, closed)
     return moved(_evolve(sub, family, s, tol, started, warn, settings, full=data, index=index))
+
+
+def _turn(a, b) -> float:
+    """The angle between the directions ``a`` and ``b`` ``(d,)``."""
+    return float(torch.atan2(torch.linalg.vector_norm(a.norm() * b - b.norm() * a),
+                             torch.linalg.vector_norm(a.norm() * b + b.norm() * a)) * 2)
 
 
 def _run_sequence(data, runs):

@@ -21,8 +21,9 @@ from . import engine, fitting, io
 from .engine import (Curve, FitResult, extent, polyline_distance, solver_names,
                      stray_distance)
 from .fitting import CompositeCurve
-from .io import (GcodeProgram, ToolPath, curve_from_dict, curve_to_dict, fit_many, load_curve,
-                 read_gcode, read_points, save_curve, save_curves, write_dxf, write_gcode, write_svg)
+from .io import (GcodeProgram, ToolPath, WeldReport, curve_from_dict, curve_to_dict, fit_many,
+                 load_curve, read_gcode, read_points, save_curve, save_curves, weld_gcode, write_dxf,
+                 write_gcode, write_svg)
 
 __all__ = [
     # results and curves
@@ -30,7 +31,7 @@ __all__ = [
     # files and formats
     "read_points", "save_curve", "save_curves", "load_curve", "curve_to_dict",
     "curve_from_dict", "write_svg", "write_dxf", "read_gcode", "write_gcode", "GcodeProgram",
-    "ToolPath",
+    "ToolPath", "weld_gcode", "WeldReport",
     # many curves
     "fit_many",
     # judging a fit

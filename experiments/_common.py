@@ -43,6 +43,8 @@ def _plain(x):
         return x.tolist()
     if hasattr(x, "as_dict"):
         return x.as_dict()
+    if hasattr(x, "item") and getattr(x, "ndim", None) == 0:          # numpy scalars
+        return x.item()
     raise TypeError(f"cannot write {type(x).__name__} as JSON")
 
 

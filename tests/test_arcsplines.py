@@ -445,11 +445,42 @@ def test_accepts_numpy_and_lists():
     assert abs(r1.max_error - r2.max_error) < 1e-12
 
 
+# -------------------------------------------------------------- few points
+@pytest.mark.parametrize("dim", [2, 3])
+def test_two_points_are_their_line(dim):
+    a, b = torch.rand(dim, dtype=F64, generator=torch.Generator().manual_seed(dim)), torch.ones(dim, dtype=F64)
+    result = fit(torch.stack([a, b]), tol=1e-9)
+    pieces = result.pieces()
+    assert result.converged and [p["kind"] for p in pieces] == ["line"]
+    assert torch.allclose(pieces[0]["start"], a, atol=1e-14) and torch.allclose(pieces[0]["end"], b, atol=1e-14)
+
+
+def test_three_points_are_the_arc_through_them():
+    # On a circle of radius 5 about (1, 2), 60 degrees apart: one arc, exactly that circle.
+    angles = torch.tensor([0.3, 0.8, 1.3], dtype=F64)
+    pts = torch.stack([1 + 5 * torch.cos(angles), 2 + 5 * torch.sin(angles)], 1)
+    result = fit(pts, tol=1e-9)
+    (piece,) = result.pieces()
+    assert piece["kind"] == "arc" and float(piece["radius"]) == pytest.approx(5.0, rel=1e-12)
+    assert torch.allclose(piece["centre"], torch.tensor([1.0, 2.0], dtype=F64), atol=1e-12)
+    assert float(piece["sweep"]) == pytest.approx(1.0, rel=1e-12) and result.max_error < 1e-12
+
+
+def test_three_collinear_points_are_a_line_and_a_sharp_turn_two():
+    line = fit(torch.tensor([[0.0, 0.0], [1.0, 0.5], [3.0, 1.5]], dtype=F64), tol=1e-9)
+    assert [p["kind"] for p in line.pieces()] == ["line"]
+    turn = fit(torch.tensor([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0]], dtype=F64), tol=1e-9)
+    assert [p["kind"] for p in turn.pieces()] == ["line", "line"] and turn.corners == (1.0,)
+    assert torch.allclose(turn.pieces()[0]["end"], torch.tensor([2.0, 0.0], dtype=F64), atol=1e-12)
+    assert turn.max_error < 1e-12 and turn.stray < 1e-12
+
+
 # -------------------------------------------------------------- bad input
 @pytest.mark.parametrize("points, message", [
     (np.full((10, 3), np.nan), "NaN or infinite"),
     (np.array([[0, 0, 0], [1, np.inf, 0], [2, 0, 0]] * 3, dtype=float), "NaN or infinite"),
-    (np.zeros((2, 3)), "at least 3 points"),
+    (np.zeros((1, 3)), "at least 2 points"),
+    (np.zeros((2, 3)), "identical"),
     (np.zeros((10, 4)), r"shape \(M, 2\) or \(M, 3\)"),
     (np.zeros(10), r"shape \(M, 2\) or \(M, 3\)"),
     (np.zeros((10, 3, 1)), r"shape \(M, 2\) or \(M, 3\)"),

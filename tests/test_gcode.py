@@ -1,5 +1,5 @@
 """G-code in and out (``evolution.io``: ``_gcode_read``, ``_gcode_write``), checked against the independent reference
-reader ``tests/gcode_reader.py``."""
+reader ``experiments/gcode_reference.py``."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import arcsplines
 import phsplines
 from evolution.io import GcodeProgram, ToolPath, read_gcode, write_gcode
 
-import gcode_reader
+from experiments import gcode_reference as gcode_reader
 
 TOL = 0.01
 WALL = 0.0333          # E per mm
@@ -145,6 +145,8 @@ def test_read_finds_the_slicer_paths(absolute):
     assert (program.xy_digits, program.e_digits) == (3, 5)
     assert len(program.paths) == len(expected) == 6
     assert [len(p.points) for p in program.paths] == [201, 121, 101, 101, 61, 61]
+    assert [p.feature for p in program.paths] == ["WALL-OUTER", "WALL-INNER", "WALL-OUTER", "WALL-OUTER",
+                                                  "WALL-INNER", "WALL-INNER"]
     for path, (points, z, feed, de) in zip(program.paths, expected):
         assert isinstance(path, ToolPath) and path.points.dtype == torch.float64
         np.testing.assert_allclose(path.points.numpy(), points, atol=1e-12)

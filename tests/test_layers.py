@@ -183,7 +183,7 @@ def test_the_checks_see_each_kind_of_violation():
     assert circles({"a": [("b", [], 1)], "b": [("c", [], 1)], "c": [("a", [], 1)], "d": [("a", [], 1)]}) == [["a", "b", "c"]]
     # Lazy imports inside functions count, and relative imports resolve.
     edges = dict((t, n) for t, n, _ in _imports("evolution.io._cli", MODULES["evolution.io._cli"]))
-    assert "evolution.io._gcode_read" in edges and "evolution.engine._data" in edges
+    assert "evolution.io._gcode_write" in edges and "evolution.fitting._weld" in edges
 
 
 @pytest.mark.parametrize("name", ["FamilyTools", "GcodeProgram", "ToolPath", "read_gcode", "write_gcode",

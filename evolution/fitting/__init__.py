@@ -11,6 +11,8 @@ Built on the engine (:mod:`evolution.engine`) and knowing only its family interf
 - :func:`thinned_runs`, :func:`locate_corners` — dense data fitted on a subsample first.
 - :func:`minimax_polish` — linear programs towards the smallest largest error.
 - :func:`fit_robust`, :func:`suspect_points` — fits that outliers do not steer.
+- :func:`weld_polyline` — the fewest G0 arcs and lines through a polyline's vertices
+  within a tolerance both ways; :func:`deviation_both_ways` measures any pieces so.
 """
 
 from ._composite import CompositeCurve, corner_pieces, fit_with_corners
@@ -20,6 +22,7 @@ from ._robust import OUTLIER_REACH, fit_robust, suspect_points
 from ._circles import circle_fit
 from ._runs import CORNER_ANGLE, Runs, segment_runs
 from ._thin import RUN_POINTS, THIN_POINTS, locate_corners, stride_index, thinned_runs
+from ._weld import deviation_both_ways, weld_polyline
 
 __all__ = [
     "segment_runs", "Runs", "circle_fit", "CORNER_ANGLE",
@@ -28,4 +31,5 @@ __all__ = [
     "thinned_runs", "locate_corners", "stride_index", "THIN_POINTS", "RUN_POINTS",
     "minimax_polish", "MINIMAX_POINTS",
     "fit_robust", "suspect_points", "OUTLIER_REACH",
+    "weld_polyline", "deviation_both_ways",
 ]

@@ -5,7 +5,8 @@
   bit), :func:`curve_to_dict`, :func:`curve_from_dict`.
 - :func:`write_svg`, :func:`write_dxf` — exact arcs and lines (and Béziers) for CAD.
 - :func:`read_gcode`, :func:`write_gcode`, :class:`GcodeProgram`, :class:`ToolPath` —
-  G-code in and out, every line that is not a welded path kept.
+  G-code in and out, every line that is not a welded path kept; :func:`weld_gcode`, the
+  arc welder (G1 fits and G0 arcs through the vertices, each checked both ways).
 - :func:`fit_many` — many fits on local processes or any ``concurrent.futures.Executor``.
 - :class:`FamilyTools` — a family's ``load``, ``fit_many`` and command line from its
   ``fit`` and curve types.
@@ -19,9 +20,10 @@ from ._files import curve_from_dict, curve_to_dict, load_curve, read_points, sav
 from ._gcode_read import GcodeProgram, ToolPath, read_gcode
 from ._gcode_write import write_gcode
 from ._many import fit_many
+from ._weld import MAX_RADIUS, PathWeld, WeldReport, weld_gcode
 
 __all__ = [
     "read_points", "save_curve", "save_curves", "load_curve", "curve_to_dict", "curve_from_dict",
     "write_svg", "write_dxf", "read_gcode", "write_gcode", "GcodeProgram", "ToolPath",
-    "fit_many", "FamilyTools",
+    "weld_gcode", "WeldReport", "PathWeld", "MAX_RADIUS", "fit_many", "FamilyTools",
 ]

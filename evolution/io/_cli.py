@@ -16,10 +16,10 @@ from typing import Callable
 
 import torch
 
-from ..engine._data import densify
 from ._export import write_dxf, write_svg
 from ._files import read_points, save_curves
 from ._many import fit_many
+from ._weld import MAX_RADIUS
 
 __all__ = ["GCODE_SUFFIXES", "POINT_SUFFIXES", "FamilyTools", "main"]
 
@@ -71,6 +71,19 @@ def _parser(name: str, family_help: str) -> argparse.ArgumentParser:
     fit.add_argument("--split-tol", type=float, default=None, metavar="T",
                      help="G-code output: write arcs G-code cannot hold (not in the XY plane) "
                           "as line moves within T")
+    fit.add_argument("--g0", action="store_true",
+                     help="G-code: weld arcs and lines through the moves' ends only, no G1 fits "
+                          "(fast; joints may turn)")
+    fit.add_argument("--max-radius", type=float, default=MAX_RADIUS, metavar="MM",
+                     help=f"G-code: largest arc radius written (default {MAX_RADIUS:g}, as "
+                          f"ArcWelder's: larger arcs are lines)")
+    fit.add_argument("--mm-per-arc-segment", type=float, default=None, metavar="MM",
+                     help="G-code: the firmware draws arcs as chords this long at most "
+                          "(Marlin: 1.0); their distance inside the arc comes off the tolerance")
+    fit.add_argument("--min-arc-segments", type=int, default=None, metavar="N",
+                     help="G-code: ... and at least N chords to a full circle (Marlin: 72)")
+    fit.add_argument("-v", "--verbose", action="store_true",
+                     help="G-code: the summary per feature type (;TYPE:)")
     fit.add_argument("--plot", metavar="PNG", default=None, help="draw data, curves and corners")
     fit.add_argument("--workers", type=int, default=None,
                      help="processes for many curves (default: all cores)")
@@ -128,37 +141,132 @@ def _fit_command(args, name: str, fit: Callable, segments: Callable[[int], dict]
         options.update(segments(args.segments))
     tol = GCODE_TOL if gcode and args.tol is None else args.tol
     if gcode:
-        from ._gcode_read import read_gcode
-
-        program = read_gcode(source)
-        point_sets = [path.points for path in program.paths]
-        if not point_sets:
-            raise _Fail(f"{source}: no runs of G1 moves to fit (travel only, or runs of fewer "
-                        f"than four points)")
-        closed = [closable and bool((p[0] - p[-1]).norm() <= 1e-9 * max(float((p - p[0]).norm(dim=1).max()), 1e-300))
-                  for p in point_sets]
-        # The moves are the path: a fit held to their vertices only may bow away from a
-        # long straight move's middle, so every move is sampled GCODE_SPACING tol apart.
-        point_sets = [densify(p[:-1] if shut else p, GCODE_SPACING * tol, shut)
-                      for p, shut in zip(point_sets, closed)]
-    else:
-        program = None
-        point_sets = read_points(source)
-        closed = [args.closed] * len(point_sets)
+        return _weld_command(args, source, name, fit, options, tol)
+    point_sets = read_points(source)
+    closed = [args.closed] * len(point_sets)
     if point_sets[0].shape[1] == 3 and any(Path(o).suffix.lower() == ".svg" for o in args.output):
         raise _Fail("SVG is planar and the points lie in space (write .dxf or .json)")
     results = _fit_all(fit, point_sets, closed, tol, options, args, name)
     good = [r for r in results if not isinstance(r, BaseException)]
-    met = [not isinstance(r, BaseException) and r.converged for r in results]
     if not good:
         raise _Fail(f"no curve could be fitted: {results[0]}")
+    drawn, notes = _checked(results, point_sets, closed, tol)
+    met = [not isinstance(r, BaseException) and (r.converged or note.startswith("welded"))
+           for r, note in zip(results, notes)]
     for out in args.output:
-        _write(Path(out), results, met, point_sets, closed, program, args, tol)
+        _write(Path(out), results, drawn, point_sets, closed, args, tol)
     if args.plot:
         _plot(Path(args.plot), results, point_sets)
     if not args.quiet:
-        _summary(results, tol, name)
+        _summary(results, tol, name, notes)
     return 0 if all(met) else 1
+
+
+def _checked(results, point_sets, closed, tol):
+    """What is drawn of each fit (SVG, DXF, G-code), checked both ways against its points
+    first (planar curves): the fit's pieces where they hold the points' polyline within
+    ``tol`` both ways, else the fewest G0 arcs and lines that do
+    (:func:`~evolution.fitting.weld_polyline`).  Returns ``(pieces per curve, note per
+    curve)``; a note says where and why the fit was not drawn."""
+    import numpy as np
+
+    from ..fitting._weld import deviation_both_ways, weld_polyline
+    from ._weld import _numpy_pieces
+
+    drawn, notes = [], []
+    for result, points, shut in zip(results, point_sets, closed):
+        if isinstance(result, BaseException):
+            drawn.append(None)
+            notes.append("")
+            continue
+        pieces = result.pieces()
+        if points.shape[1] != 2:
+            drawn.append(pieces)
+            notes.append("")
+            continue
+        vertices = points.detach().cpu().double().numpy()
+        if shut:
+            vertices = np.concatenate([vertices, vertices[:1]])
+        ok = result.converged and all(p["kind"] in ("line", "arc") for p in pieces) and \
+            max(deviation_both_ways(_numpy_pieces(pieces), vertices, tol)) <= tol
+        if ok:
+            drawn.append(pieces)
+            notes.append("")
+        else:
+            why = "missed tol" if not result.converged else "strays from the points"
+            welded = weld_polyline(vertices, tol)
+            drawn.append([{k: torch.as_tensor(v) if isinstance(v, np.ndarray) else v for k, v in p.items()}
+                          for p in welded])
+            notes.append(f"welded G0 ({len(welded)} arcs and lines): the G1 fit {why}")
+    return drawn, notes
+
+
+def _weld_command(args, source: Path, name: str, fit: Callable, options: dict, tol: float) -> int:
+    """G-code in: every tool path welded (:func:`~._weld.weld_gcode`), each written piece
+    checked both ways against its own moves; exit 0 (every path is within the tolerance,
+    welded or kept as it was)."""
+    from ._weld import weld_gcode
+
+    if args.closed:
+        raise _Fail("--closed is for point files; G-code paths are closed where they end where they start")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        report = weld_gcode(source, tol=tol, fit=None if args.g0 else fit, fit_options=options,
+                            max_radius=args.max_radius, mm_per_arc_segment=args.mm_per_arc_segment,
+                            min_arc_segments=args.min_arc_segments, workers=args.workers,
+                            progress=not args.quiet)
+    program = report.program
+    if not program.paths:
+        raise _Fail(f"{source}: no runs of G1 moves to weld (travel only, or single moves)")
+    polylines = [path.points for path in program.paths]
+    drawn = [w.pieces if w.pieces is not None else _polyline_pieces(p) for w, p in zip(report.paths, polylines)]
+    for out in args.output:
+        suffix = out.lower().rsplit(".", 1)[-1]
+        if "." + suffix in GCODE_SUFFIXES:
+            Path(out).write_bytes(report.text.encode("utf-8", "surrogateescape"))
+        elif suffix == "svg":
+            write_svg(out, drawn, data=polylines)
+        elif suffix == "dxf":
+            write_dxf(out, drawn, data=polylines, z=[path.z for path in program.paths])
+        elif suffix == "json":
+            g1 = [i for i, w in enumerate(report.paths) if w.kind == "g1"]
+            results = report.fits
+            save_curves([results[i].curve for i in g1], out, tolerance=tol,
+                        max_errors=[results[i].max_error for i in g1],
+                        converged=[results[i].converged for i in g1], inputs=g1)
+        elif suffix == "png":
+            _plot_pieces(Path(out), drawn, polylines)
+    if args.plot:
+        _plot_pieces(Path(args.plot), drawn, polylines)
+    if not args.quiet:
+        print(report.summary(verbose=args.verbose))
+    return 0
+
+
+def _polyline_pieces(points) -> list[dict]:
+    pts = points.numpy() if isinstance(points, torch.Tensor) else points
+    return [dict(kind="line", start=a, end=b) for a, b in zip(pts[:-1], pts[1:]) if (a != b).any()]
+
+
+def _plot_pieces(out: Path, drawn, polylines) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..fitting._weld import sample_pieces
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    for pieces, pts in zip(drawn, polylines):
+        pts = pts.numpy() if isinstance(pts, torch.Tensor) else pts
+        ax.plot(pts[:, 0], pts[:, 1], ".", color="0.6", ms=2)
+        for piece in pieces:
+            line = sample_pieces([piece], 0.05)[0]
+            ax.plot(line[:, 0], line[:, 1], color="tab:red" if piece["kind"] == "arc" else "tab:blue", lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_title("written: arcs red, lines blue; original vertices grey")
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
 
 
 def _fit_all(fit, point_sets, closed, tol, options, args, name):
@@ -198,7 +306,7 @@ def _closed(shut: bool) -> dict:
     return {"closed": True} if shut else {}
 
 
-def _write(out: Path, results, met, point_sets, closed, program, args, tol) -> None:
+def _write(out: Path, results, drawn, point_sets, closed, args, tol) -> None:
     suffix = out.suffix.lower()
     usable = [i for i, r in enumerate(results) if not isinstance(r, BaseException)]
     if suffix == ".json":
@@ -206,24 +314,17 @@ def _write(out: Path, results, met, point_sets, closed, program, args, tol) -> N
                     max_errors=[results[i].max_error for i in usable],
                     converged=[results[i].converged for i in usable], inputs=usable)
     elif suffix == ".svg":
-        write_svg(out, [results[i].pieces() for i in usable], closed=[closed[i] for i in usable],
+        write_svg(out, [drawn[i] for i in usable], closed=[closed[i] for i in usable],
                   data=[point_sets[i] for i in usable],
                   corners=[_corner_points(results[i]) for i in usable])
     elif suffix == ".dxf":
-        z = [program.paths[i].z for i in usable] if program is not None else None
-        write_dxf(out, [results[i].pieces() for i in usable], data=[point_sets[i] for i in usable], z=z)
+        write_dxf(out, [drawn[i] for i in usable], data=[point_sets[i] for i in usable])
     elif suffix == ".png":
         _plot(out, results, point_sets)
     else:
         from ._gcode_write import write_gcode
 
-        if program is not None:
-            # A path whose fit missed the tolerance keeps its original moves.
-            pieces = [r.pieces() if ok else None for r, ok in zip(results, met)]
-            write_gcode(out, pieces, program, split_tol=args.split_tol)
-        else:
-            write_gcode(out, [results[i].pieces() for i in usable], feed=args.feed,
-                        split_tol=args.split_tol)
+        write_gcode(out, [drawn[i] for i in usable], feed=args.feed, split_tol=args.split_tol)
 
 
 def _corner_points(result) -> torch.Tensor:
@@ -269,8 +370,8 @@ def _plot(out: Path, results, point_sets) -> None:
     plt.close(fig)
 
 
-def _summary(results, tol, name) -> None:
-    for i, r in enumerate(results):
+def _summary(results, tol, name, notes) -> None:
+    for i, (r, note) in enumerate(zip(results, notes)):
         label = f"curve {i}" if len(results) > 1 else "curve"
         if isinstance(r, BaseException):
             print(f"{label}: error: {str(r).splitlines()[0] if str(r) else type(r).__name__}")
@@ -285,7 +386,7 @@ def _summary(results, tol, name) -> None:
         outliers = f", {len(r.outliers)} outliers" if len(r.outliers) else ""
         print(f"{label}: {len(pieces)} pieces ({detail}){corners}{outliers}; max error "
               f"{r.max_error:.4g} {verdict} tol {tol if tol is not None else 'default'}; "
-              f"{r.seconds:.2f} s")
+              f"{r.seconds:.2f} s" + (f"; {note}" if note else ""))
 
 
 class FamilyTools:
@@ -318,6 +419,14 @@ class FamilyTools:
         or in its slot the exception its fit raised (:func:`evolution.fit_many`)."""
         return fit_many(self.fit, point_sets, executor=executor, workers=workers,
                         progress=progress, **options)
+
+    def weld_gcode(self, source, target=None, **options):
+        """Weld a G-code program's tool paths with this family's G1 fits where they are
+        checked within the tolerance both ways and need no more moves, G0 arcs and lines
+        elsewhere (:func:`evolution.weld_gcode`, whose options these are)."""
+        from ._weld import weld_gcode
+
+        return weld_gcode(source, target, fit=self.fit, **options)
 
     def main(self, argv=None) -> int:
         """``<name> fit INPUT -o OUTPUT --tol T ...``: the command line (``--help``)."""

@@ -15,6 +15,7 @@ in Marlin G90/G91 also set E unless M82/M83 follow).
 
 from __future__ import annotations
 
+import gzip
 import math
 import os
 import re
@@ -52,6 +53,9 @@ class ToolPath:
         relative_e: E in relative coordinates (M83) along the path.
         e_start: the E value before the path in absolute E mode, else None.
         units: ``"mm"`` (G21, the default) or ``"inch"`` (G20).
+        feature: what the slicer said it prints there (its last ``;TYPE:`` comment, or
+            Orca's ``; FEATURE:``, Simplify3D's ``; feature``, Anisoprint's ``; Inset 0``),
+            None if it said nothing.
     """
 
     points: Tensor
@@ -64,6 +68,7 @@ class ToolPath:
     relative_e: bool = False
     e_start: float | None = None
     units: str = "mm"
+    feature: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +82,9 @@ class GcodeProgram:
         extruding: whether any G line has an E word (else every G1 move cuts).
         xy_digits, e_digits: the most decimals any coordinate (X Y Z I J P Q R) or E word
             shows; :func:`write_gcode` writes at least as many.
+        newline: the line end of the file (``"\r\n"`` where its first line ends so), which
+            :func:`write_gcode` writes back; ``line_ends``, every line's own end ("" for a
+            last line without one), so that kept lines are written back byte for byte.
     """
 
     lines: tuple[str, ...]
@@ -85,15 +93,27 @@ class GcodeProgram:
     extruding: bool = False
     xy_digits: int = 0
     e_digits: int = 0
+    newline: str = "\n"
+    line_ends: tuple[str, ...] | None = None
 
 
 # --------------------------------------------------------------------------- reading
+
+def _read(path) -> str:
+    """A file's text, gzip-compressed where its name ends in ``.gz``.  Bytes that are not
+    UTF-8 (comments of older slicers in Windows-1252) become surrogate escapes, which
+    :func:`~._gcode_write.write_gcode` writes back as the same bytes."""
+    raw = Path(path).read_bytes()
+    if str(path).lower().endswith(".gz"):
+        raw = gzip.decompress(raw)
+    return raw.decode("utf-8", errors="surrogateescape")
+
 
 def _text(source) -> str:
     """The program's text: ``source`` is a path (a ``PathLike``, or a one-line string
     that does not read as G-code) or the text itself."""
     if isinstance(source, os.PathLike):
-        return Path(source).read_text()
+        return _read(source)
     if not isinstance(source, str):
         raise ValueError(f"read_gcode reads a path or G-code text, not {type(source).__name__}")
     if "\n" in source or len(source) > 1024:
@@ -101,7 +121,7 @@ def _text(source) -> str:
     code = source.strip()
     if os.path.isfile(source) or not (not code or code[0] in ";(%" or _STRICT_START.match(code)
                                       or re.match(r"[MmNnTt]\s*\d", code)):
-        return Path(source).read_text()             # FileNotFoundError names a missing one
+        return _read(source)                        # FileNotFoundError names a missing one
     return source
 
 
@@ -116,6 +136,16 @@ def _code(raw: str) -> str:
     if "*" in code:
         code = _CHECKSUM.sub("", code)
     return _LINE_NUMBER.sub("", code).strip() if code[:1] in "Nn" and code else code
+
+
+_FEATURE = re.compile(r";\s*(?:TYPE|FEATURE)\s*:\s*(.+?)\s*$|;\s*feature\s+(.+?)\s*$"
+                      r"|;\s*(Inset \S+|[A-Z][a-z]+ infill|Outline|Skirt|Brim|Support\w*)\s*$")
+
+
+def _feature(raw: str) -> str | None:
+    """The feature a slicer's comment line names (``;TYPE:External perimeter``), or None."""
+    match = _FEATURE.match(raw.strip()) if raw.lstrip().startswith(";") else None
+    return next(g for g in match.groups() if g) if match else None
 
 
 def _parse(index: int, raw: str):
@@ -157,7 +187,8 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
     resolve).  Travel (G0, or G1 without extrusion), changes of rate, feed or Z, and any
     other line (comments too: slicers' ``;TYPE:`` lines matter) end a path; G2/G3/G5 in
     the input are kept verbatim.  Zero-length moves inside a run stay in it but add no
-    point.
+    point.  A path of ``.gz`` name is read decompressed; bytes that are not UTF-8 are kept
+    (as surrogate escapes, written back unchanged).
 
     Args:
         source: a path, or the program's text.
@@ -170,7 +201,11 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
         ValueError: a G or coordinate line that does not read as words (letter and
             number), naming the line, e.g. ``line 12: cannot read 'G1 X1.2.3'``.
     """
-    lines = tuple(_text(source).splitlines())
+    text = _text(source)
+    first = text.find("\n")
+    newline = "\r\n" if first > 0 and text[first - 1] == "\r" else "\n"
+    lines = tuple(text.splitlines())
+    line_ends = tuple(full[len(line):] for full, line in zip(text.splitlines(keepends=True), lines))
     parsed = [_parse(i, line) for i, line in enumerate(lines)]
     g_lines = [p for p in parsed if isinstance(p, tuple)]
     extruding = any("E" in words for _, words, _ in g_lines)
@@ -184,6 +219,7 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
     relative = relative_e = False
     units, first_units = "mm", None
     feed, motion = None, None
+    feature = None
     paths, run = [], None
 
     def close():
@@ -195,11 +231,12 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
                 first_line=run["first"], last_line=run["last"], relative=run["relative"],
                 relative_e=run["relative_e"],
                 e_start=None if run["relative_e"] or not extruding else run["e0"],
-                units=run["units"]))
+                units=run["units"], feature=run["feature"]))
         run = None
 
     for i, item in enumerate(parsed):
         if item is None:
+            feature = _feature(lines[i]) or feature
             close()
             continue
         if isinstance(item, int):                          # an M line
@@ -258,7 +295,8 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
             if cutting:
                 run = dict(points=[pos[:2], new[:2]], z=pos[2], feed=feed, de=de, length=step,
                            first=i, last=i, e0=e, relative=relative, relative_e=relative_e,
-                           units=units)
+                           units=units, feature=feature)
         pos, e = new, new_e
     close()
-    return GcodeProgram(lines, tuple(paths), first_units, extruding, xy_digits, e_digits)
+    return GcodeProgram(lines, tuple(paths), first_units, extruding, xy_digits, e_digits, newline,
+                        line_ends)

@@ -161,11 +161,13 @@ def _moves(pieces: Sequence[dict], split_tol, flat: float, start=None, end=None,
 
 # --------------------------------------------------------------------------- writing
 
-def _decimal(units: int, digits: int) -> str:
-    """``units`` × 10^-digits exactly, with ``digits`` decimals."""
+def _decimal(units: int, digits: int, trim: bool = False) -> str:
+    """``units`` × 10^-digits exactly, with ``digits`` decimals (``trim``: without trailing
+    zeros, as slicers write them)."""
     sign = "-" if units < 0 else ""
     whole, frac = divmod(abs(units), 10 ** digits)
-    return f"{sign}{whole}.{frac:0{digits}d}" if digits else f"{sign}{whole}"
+    text = f"{sign}{whole}.{frac:0{digits}d}" if digits else f"{sign}{whole}"
+    return text.rstrip("0").rstrip(".") if trim and digits else text
 
 
 def _firmware_sweep(code: str, start, centre, end) -> float:
@@ -182,8 +184,9 @@ class _Writer:
     """Formats moves as G-code in integer units of the last printed digit, so that what
     is written adds up exactly (positions, relative offsets, E)."""
 
-    def __init__(self, digits: int, e_digits: int, position, relative: bool = False):
-        self.digits, self.e_digits, self.relative = digits, e_digits, relative
+    def __init__(self, digits: int, e_digits: int, position, relative: bool = False,
+                 trim: bool = False):
+        self.digits, self.e_digits, self.relative, self.trim = digits, e_digits, relative, trim
         self.scale = 10 ** digits
         self.at = self.units(position)
 
@@ -233,13 +236,13 @@ class _Writer:
             words = [code]
             for axis, (a, b) in zip("XYZ", zip(at, target)):
                 if axis != "Z" or a != b:
-                    words.append(axis + _decimal(b - a if self.relative else b, self.digits))
-            words += [key + _decimal(value, self.digits) for key, value in offsets.items()]
+                    words.append(axis + _decimal(b - a if self.relative else b, self.digits, self.trim))
+            words += [key + _decimal(value, self.digits, self.trim) for key, value in offsets.items()]
             if extrusion is not None:
                 cum += length
                 reach = extrusion if k == len(planned) - 1 else int(round(extrusion * cum / total))
                 value = reach - done if relative_e else e_start + reach
-                words.append("E" + _decimal(value, self.e_digits))
+                words.append("E" + _decimal(value, self.e_digits, self.trim))
                 done = reach
             if feed is not None and k == 0:
                 words.append("F" + format(float(feed), ".10g"))
@@ -332,6 +335,11 @@ def _rewrite(paths_pieces, program: GcodeProgram, split_tol, digits) -> list[str
                          f"shows {program.xy_digits} decimals)")
     e_digits = max(5, program.e_digits)
     out, cursor = [], 0
+
+    def kept(start: int, stop: int) -> list[str]:
+        # Lines kept as they were, each with its own line end (files mix them).
+        ends = program.line_ends or (program.newline,) * len(program.lines)
+        return [line + end for line, end in zip(program.lines[start:stop], ends[start:stop])]
     for index, (path, curve) in enumerate(zip(program.paths, paths_pieces)):
         if curve is None:
             continue
@@ -347,17 +355,18 @@ def _rewrite(paths_pieces, program: GcodeProgram, split_tol, digits) -> list[str
         except ValueError as error:
             raise ValueError(f"path {index} (lines {path.first_line + 1}-{path.last_line + 1}): "
                              f"{error}") from None
-        writer = _Writer(digits, e_digits, points[0], path.relative)
+        writer = _Writer(digits, e_digits, points[0], path.relative, trim=True)
         scale_e = 10 ** e_digits
         extrusion = None if path.extrusion is None else int(round(path.extrusion * scale_e))
         e_start = None if path.e_start is None else int(round(path.e_start * scale_e))
         planned = writer.plan(moves)
         if not planned:                      # all within a printed unit of the start
             continue
-        out.extend(program.lines[cursor:path.first_line])
-        out.extend(writer.write(planned, path.feed, extrusion, e_start, path.relative_e))
+        out.extend(kept(cursor, path.first_line))
+        out.extend(line + program.newline
+                   for line in writer.write(planned, path.feed, extrusion, e_start, path.relative_e))
         cursor = path.last_line + 1
-    out.extend(program.lines[cursor:])
+    out.extend(kept(cursor, len(program.lines)))
     return out
 
 
@@ -429,7 +438,7 @@ def write_gcode(target, paths_pieces, program: GcodeProgram | None = None, *, fe
             raise ValueError("feed and z are for standalone programs; a program's paths keep "
                              "their own")
         lines = _rewrite(paths_pieces, program, split_tol, digits)
-    text = "\n".join(lines) + "\n"
+    text = "".join(lines) if program is not None else "\n".join(lines) + "\n"
     if target is not None:
-        Path(target).write_text(text)
+        Path(target).write_bytes(text.encode("utf-8", errors="surrogateescape"))
     return text

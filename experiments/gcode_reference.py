@@ -1,4 +1,4 @@
-"""A reference G-code reader for the tests, written independently of ``evolution.io``'s.
+"""A reference G-code reader, written independently of ``evolution.io``'s, for the tests and the G-code bench.
 
 It interprets what a firmware draws: G0/G1 lines, G2/G3 arcs in the XY plane (I J the
 centre's offset from the start; equal ends a full circle; a radius that differs at the

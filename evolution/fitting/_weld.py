@@ -1,0 +1,443 @@
+"""G0 welding: the fewest arcs and lines through a polyline's vertices within a tolerance.
+
+An arc welder for tool paths replaces runs of a polyline's moves by circular arcs (G2/G3)
+whose ends are vertices of the polyline, so consecutive pieces share their end points and
+the tangent may jump at every joint (G0).  :func:`weld_polyline` finds the *fewest* such
+pieces by dynamic programming over the runs ``i..j`` that one piece holds: the circles
+through the two fixed points ``p_i`` and ``p_j`` form a one-parameter family, so whether
+a run fits is an intersection of intervals of that parameter.
+
+In the frame of the chord (origin at its middle, x along it, half length h) the circles
+through ``(±h, 0)`` are ``λ (x² + y² − h²) − y = 0``, λ ∈ ℝ (λ = 0 the line through both,
+centre ``(0, 1/(2λ))``).  A point ``(x, y)`` lies within ``tol`` of the circle λ exactly
+when ``Q(λ) = (A λ − y)² − tol² (1 + 4 h² λ²) ≤ 0`` with ``A = x² + y² − h² − tol²``
+(squared out of ``|‖q − c‖ − R| ≤ tol``), a quadratic in λ: its feasible set is an
+interval, or the line without an open interval (points near the circle on the chord as
+diameter, where every circle of the family passes near).  A run fits where the
+intersection over its points is not empty; the piece takes the circle that fits the
+points best (least squares of the algebraic residuals, exact for points on a circle),
+where it lies in the middle half of the feasible set, else the middle of that (where
+it leaves the most room).
+
+The points a run must hold are its vertices and, on each of its moves, the points at a
+quarter, a half and three quarters (the farthest a move's middle strays from an arc
+bulging across it is at its foot, which these bound to 1/16 of the sagitta); the vertices
+must run forwards along the piece, in angle about an arc's centre (a path that turns back,
+as zig-zag infill does at every hairpin, is not one arc).  Minor and major arcs are both
+in the family (the major ones centred on the data's side); within 1° of a semicircle its
+parameter runs off to infinity, and such arcs are made of two pieces.  Radius and
+firmware limits are kept (``max_radius``: an arc that would be flatter is a line or
+nothing; ``chord_error(radius)``: how far a firmware's chords of the arc cut inside it,
+taken from the tolerance).  Every piece chosen is then measured both ways against the
+polyline (:func:`deviation_both_ways`); a run whose piece misses is excluded and the
+segmentation found again, so what this returns is checked, not assumed.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+__all__ = ["deviation_both_ways", "sample_pieces", "weld_polyline"]
+
+#: Arcs within this angle of a semicircle are not tried (their circles are centred on the
+#: chord, where the family's parameter λ runs off to infinity); two pieces make them.
+_SEMICIRCLE_GAP = math.radians(2.0)
+
+#: Runs are first sought this many vertices ahead, then twice as far while the farthest
+#: run found ends near the end of the window.
+_WINDOW = 32
+
+#: Fractions of each move at which its points are held as well as its ends.
+_ON_MOVES = (0.25, 0.5, 0.75)
+
+
+def _feasible(x: np.ndarray, y: np.ndarray, h: np.ndarray, valid: np.ndarray, tol: float,
+              lam_max: np.ndarray, fit: np.ndarray | None = None):
+    """For runs ``r`` with points ``(x[r, k], y[r, k])`` in their chord frames (half chord
+    ``h[r]``; ``valid[r, k]`` marks real points), a λ of the feasible set within
+    ``|λ| ≤ lam_max[r]`` (the least-squares circle of the points ``fit[r, k]`` marks, default
+    all, where it is feasible), and whether there is one: ``(lam (R,), ok (R,))``."""
+    big = np.inf
+    hh = h[:, None]
+    A = x * x + y * y - hh * hh - tol * tol
+    a = A * A - 4 * tol * tol * hh * hh
+    b = -2 * A * y
+    c = y * y - tol * tol
+    disc = b * b - 4 * a * c
+    root = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Roots in the stable form (no cancellation between −b and √disc).
+        q = -0.5 * (b + np.copysign(root, b))
+        r1, r2 = q / a, c / q
+    lo, hi = np.minimum(r1, r2), np.maximum(r1, r2)
+    flat = np.abs(a) <= 1e-12 * (A * A + tol * tol * hh * hh)
+    # An interval where a > 0; where a < 0 an open interval is excluded (none if disc < 0).
+    inside = valid & (a > 0) & ~flat
+    never = inside & (disc < 0)
+    excluded = valid & (a < 0) & ~flat & (disc > 0)
+    # a ≈ 0: b λ + c ≤ 0, a half line.
+    linear = valid & flat
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cut = -c / b
+    upper = np.where(inside & ~never, hi, big)
+    lower = np.where(inside & ~never, lo, -big)
+    upper = np.where(linear & (b > 0), np.minimum(upper, cut), upper)
+    lower = np.where(linear & (b < 0), np.maximum(lower, cut), lower)
+    bad_linear = linear & (b == 0) & (c > 0)
+    L = np.maximum(lower.max(1), -lam_max)
+    U = np.minimum(upper.min(1), lam_max)
+    ok = (L <= U) & ~never.any(1) & ~bad_linear.any(1)
+    # The excluded open intervals, sorted by start: a feasible λ is a gap between them.
+    s = np.where(excluded, lo, big)
+    e = np.where(excluded, hi, -big)
+    order = np.argsort(s, axis=1)
+    s = np.take_along_axis(s, order, 1)
+    e = np.take_along_axis(e, order, 1)
+    reach = np.maximum.accumulate(e, axis=1)
+    before = np.concatenate([np.full((len(h), 1), -big), reach], axis=1)      # E_{k-1}
+    starts = np.concatenate([s, np.full((len(h), 1), big)], axis=1)          # s_k
+    gap_lo = np.maximum(L[:, None], before)
+    gap_hi = np.minimum(U[:, None], starts)
+    width = gap_hi - gap_lo
+    rows = np.arange(len(h))
+    # The circle the points' algebraic residuals λ P − y fit best (least squares; exact
+    # for points on a circle through the ends), moved into the feasible set: into the gap
+    # that holds it, else the widest gap.
+    fit = valid if fit is None else valid & fit
+    P = np.where(fit, x * x + y * y - hh * hh, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fitted = np.where((P * P).sum(1) > 0, (P * np.where(fit, y, 0.0)).sum(1) / (P * P).sum(1), 0.0)
+    holds = (width >= 0) & (gap_lo <= fitted[:, None]) & (fitted[:, None] <= gap_hi)
+    best = np.where(holds.any(1), holds.argmax(1), width.argmax(1))
+    ok &= width[rows, best] >= 0
+    # Within the middle half of the gap: its edges hold some point at exactly tol.
+    lo_b, hi_b = gap_lo[rows, best], gap_hi[rows, best]
+    quarter = np.where(np.isfinite(hi_b - lo_b), 0.25 * (hi_b - lo_b), 0.0)
+    middle = np.where(np.isfinite(hi_b - lo_b), 0.5 * (lo_b + hi_b), np.where(np.isfinite(lo_b), lo_b, hi_b))
+    # The best fit where it lies in the middle half; else the middle, the most room.
+    lam = np.where((fitted >= lo_b + quarter) & (fitted <= hi_b - quarter), fitted, middle)
+    return np.where(ok & np.isfinite(lam), lam, 0.0), ok & np.isfinite(lam)
+
+
+def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex: np.ndarray,
+               i: int, stop: int, tol: float, max_radius: float, chord_error):
+    """The runs ``i..j`` (``j`` in ``i+1..stop``) that one piece holds: ``(ends (J,),
+    lam (J,))`` of the feasible ones, λ in each run's chord frame."""
+    js = np.arange(i + 1, stop + 1)
+    a = points[i]
+    b = points[js]
+    chord = b - a
+    length = np.hypot(chord[:, 0], chord[:, 1])
+    h = 0.5 * length
+    ex = chord / np.maximum(length, 1e-300)[:, None]
+    ey = np.stack([-ex[:, 1], ex[:, 0]], 1)
+    mid = 0.5 * (a + b)
+    # The points of runs i..j: vertices i+1..j-1 and the move points of moves i..j-1.
+    first, last = owner.searchsorted(i), owner.searchsorted(stop)   # dense points on moves i..stop-1
+    rel = dense[first:last][None, :, :] - mid[:, None, :]
+    x = (rel * ex[:, None, :]).sum(2)
+    y = (rel * ey[:, None, :]).sum(2)
+    valid = owner[first:last][None, :] < js[:, None]
+    # λ = tan(θ/2) / (2h) for the minor arc of sweep θ: up to 1° short of a semicircle
+    # either way (the same circles, centred on the data's side, are the major arcs).
+    lam_max = np.tan(0.5 * (math.pi - _SEMICIRCLE_GAP)) / np.maximum(2 * h, 1e-300)
+    lam, ok = _feasible(x, y, h, valid, tol, lam_max, vertex[first:last][None, :])
+    # A line where one fits (λ = 0 is in the feasible set exactly then).
+    line_ok = ~(valid & (np.abs(y) > tol)).any(1)
+    lam = np.where(line_ok, 0.0, lam)
+    side = np.where(np.where(valid, y, 0.0).sum(1) < 0, -1.0, 1.0)
+    # Forwards along the piece: a line's points must not step back along it (beyond
+    # 2 tol) nor pass its ends (beyond tol); an arc's, the same in angle about its centre.
+    u = _progress(x, y, h, lam, side)
+    sweep = _sweep(h, lam, side)
+    radius = np.sqrt(h * h + 0.25 / np.maximum(lam * lam, 1e-300))
+    scale = np.where(lam == 0, 1.0, radius)[:, None]
+    span = np.where(lam == 0, 2 * h, sweep)[:, None] * scale
+    along = np.where(valid, u * scale, np.nan)
+    steps = np.diff(np.concatenate([np.zeros((len(js), 1)), along, span], 1), axis=1)
+    ok &= np.nanmin(steps, axis=1, initial=np.inf) >= -2 * tol
+    ok &= ~((along < -tol) | (along > span + tol)).any(1)
+    ok &= length > 0
+    # Radius limits: an arc flatter than max_radius is not written (the line did not fit).
+    ok &= (lam == 0) | ((radius <= max_radius) & (np.abs(lam) * h >= 1e-12))
+    if chord_error is not None:
+        arc = lam != 0
+        if arc.any():
+            cr = np.where(arc, radius, np.inf)
+            ce = np.asarray(chord_error(cr), dtype=np.float64)
+            worst = _max_gap(x, y, h, lam, valid)
+            ok &= ~arc | (worst + ce <= tol)
+    return js[ok], lam[ok], side[ok]
+
+
+def _sweep(h: np.ndarray, lam: np.ndarray, side: np.ndarray) -> np.ndarray:
+    """The sweep ``(R,)`` of the arc from ``(−h, 0)`` to ``(h, 0)`` of parameter λ on the
+    data's ``side`` of the chord (±1): minor, or major where the centre is on that side."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        yc = 0.5 / lam
+        minor = 2 * np.arcsin(np.clip(h / np.sqrt(h * h + yc * yc), 0.0, 1.0))
+    return np.where(lam == 0, 0.0, np.where(np.sign(yc) == side, 2 * math.pi - minor, minor))
+
+
+def _progress(x, y, h, lam, side) -> np.ndarray:
+    """How far along its run's piece each point lies ``(R, K)``: for a line the distance
+    from the start along the chord, for an arc the angle turned from the start about the
+    centre, in the arc's sense (points just before the start come out negative)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        yc = (0.5 / lam)[:, None]
+        sense = -side[:, None]                       # below the chord: counter-clockwise
+        start = np.arctan2(-yc, -h[:, None])
+        turned = np.mod(sense * (np.arctan2(y - yc, x) - start), 2 * math.pi)
+        radius = np.sqrt(h[:, None] ** 2 + yc * yc)
+        # A point a little before the start (within tol) is at a small negative angle.
+        turned = np.where(turned > 2 * math.pi - 2 * np.minimum(1.0, 1.0 / radius), turned - 2 * math.pi, turned)
+    return np.where((lam == 0)[:, None], x + h[:, None], turned)
+
+
+def _max_gap(x, y, h, lam, valid) -> np.ndarray:
+    """The largest distance ``(R,)`` of each run's points to its circle (or line)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        yc = 0.5 / lam
+        radius = np.sqrt(h * h + yc * yc)
+        d = np.abs(np.hypot(x, y - yc[:, None]) - radius[:, None])
+    d = np.where(lam[:, None] == 0, np.abs(y), d)
+    return np.where(valid, d, 0.0).max(1, initial=0.0)
+
+
+def _piece(a: np.ndarray, b: np.ndarray, lam: float, side: float, first: int, last: int) -> dict:
+    """The arc (or line, λ = 0) from ``a`` to ``b`` of the family's parameter λ, on the
+    ``side`` (±1) of the chord where its points are."""
+    if lam == 0.0:
+        return dict(kind="line", start=a, end=b, first=first, last=last)
+    chord = b - a
+    h = 0.5 * float(np.hypot(*chord))
+    ex = chord / (2 * h)
+    ey = np.array([-ex[1], ex[0]])
+    yc = 0.5 / lam
+    centre = 0.5 * (a + b) + yc * ey
+    radius = math.hypot(h, yc)
+    sweep = float(_sweep(np.array([h]), np.array([lam]), np.array([side]))[0])
+    return dict(kind="arc", start=a, end=b, centre=centre, radius=radius,
+                normal=np.array(-side), sweep=sweep, first=first, last=last)
+
+
+def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
+                  chord_error: Callable | None = None, both_ways: bool = True,
+                  checks: int = 8) -> list[dict]:
+    """The fewest arcs and lines, ends at vertices, that hold a polyline within ``tol``.
+
+    Args:
+        points: ``(M, 2)`` the polyline's vertices, in order (M ≥ 2; a closed path repeats
+            its first vertex at the end).
+        tol: the largest distance allowed, both ways: every point of the polyline from
+            the pieces, and every point of the pieces from the polyline.
+        max_radius: arcs of larger radius are not written (a line where one fits).
+        chord_error: ``radius (R,) -> (R,)``, how far inside an arc the firmware's chords
+            of it cut (see ``evolution.io``'s firmware limits); taken from the tolerance.
+        both_ways: hold the pieces within ``tol`` of the moves as well (the default);
+            ``False`` holds the vertices only, as a slicer's greedy welder does (whose
+            pieces may then bow away between far-apart vertices): the lower reference
+            for such welders' piece counts.
+        checks: rounds of measuring the pieces and excluding runs whose piece misses.
+
+    Returns:
+        Pieces as ``curve.pieces()`` gives them, planar numpy: ``kind`` ``"line"`` or
+        ``"arc"``, ``start``, ``end`` ``(2,)``; arcs ``centre (2,)``, ``radius``,
+        ``normal`` (+1 counter-clockwise, −1 clockwise), ``sweep`` (radians, up to
+        nearly 2π); and ``first``, ``last``, the vertices each piece joins.
+        Two consecutive vertices are always joined by their move, so there is always a
+        segmentation; where moves of zero length repeat a vertex they are skipped.
+    """
+    pts = points.detach().cpu().double().numpy() if isinstance(points, Tensor) else \
+        np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+        raise ValueError(f"weld_polyline takes planar vertices (M, 2), M >= 2; got {tuple(pts.shape)}")
+    if not tol > 0:
+        raise ValueError(f"tol must be positive, got {tol}")
+    step = np.hypot(*(pts[1:] - pts[:-1]).T)
+    keep = np.concatenate([[True], step > 0])
+    index = np.flatnonzero(keep)
+    pts = pts[index]
+    m = pts.shape[0]
+    if m < 2:
+        raise ValueError("the polyline has no length (all its vertices coincide)")
+    # Vertex k (0 < k < m-1) and the move points of move k are owned by move k (the
+    # vertex before them).
+    fractions = np.array((0.0,) + (_ON_MOVES if both_ways else ()))
+    starts, moves = pts[:-1], pts[1:] - pts[:-1]
+    dense = (starts[:, None, :] + fractions[None, :, None] * moves[:, None, :]).reshape(-1, 2)
+    owner = np.repeat(np.arange(m - 1), len(fractions))
+    vertex = np.tile(fractions == 0, m - 1)
+    # A move's own start vertex is its run's end a, not a point it must hold.
+    dense, owner, vertex = dense[1:], owner[1:], vertex[1:]
+    # The runs from each vertex, found once (λ of each); later rounds drop excluded ones.
+    runs = []
+    for i in range(m - 1):
+        window = _WINDOW
+        while True:
+            stop = min(m - 1, i + window)
+            ends, lams, sides = _runs_from(pts, dense, owner, vertex, i, stop, tol, max_radius,
+                                           chord_error)
+            if stop == m - 1 or not len(ends) or ends[-1] < i + window - 2:
+                break
+            window *= 2
+        if not len(ends) or ends[0] != i + 1:
+            # A move is always a piece of its own (its line holds it exactly).
+            ends, lams, sides = (np.concatenate([[i + 1], ends]), np.concatenate([[0.0], lams]),
+                                 np.concatenate([[1.0], sides]))
+        runs.append(dict(zip(ends.tolist(), zip(lams.tolist(), sides.tolist()))))
+    for _ in range(max(1, checks) if both_ways else 1):
+        best = np.full(m, np.iinfo(np.int64).max // 2, dtype=np.int64)
+        came = np.zeros(m, dtype=np.int64)
+        best[0] = 0
+        for i in range(m - 1):
+            for j, lam in runs[i].items():
+                if best[i] + 1 < best[j]:
+                    best[j], came[j] = best[i] + 1, i
+        chain, j = [], m - 1
+        while j > 0:
+            chain.append((int(came[j]), j))
+            j = int(came[j])
+        chain.reverse()
+        pieces = [_piece(pts[i], pts[j], *runs[i][j], int(index[i]), int(index[j]))
+                  for i, j in chain]
+        if not both_ways:
+            return pieces
+        worst = _own_deviations(pieces, pts, [i for i, _ in chain], [j for _, j in chain], tol)
+        missed = [run for run, w in zip(chain, worst) if run[1] > run[0] + 1 and w > tol]
+        if not missed:
+            return pieces
+        for i, j in missed:
+            del runs[i][j]
+    # The last round still missed: those runs become their moves.
+    out = []
+    for (i, j), piece, w in zip(chain, pieces, worst):
+        if j > i + 1 and w > tol:
+            out += [_piece(pts[k], pts[k + 1], 0.0, 1.0, int(index[k]), int(index[k + 1])) for k in range(i, j)]
+        else:
+            out.append(piece)
+    return out
+
+
+def _own_deviations(pieces, pts: np.ndarray, firsts, lasts, tol: float) -> np.ndarray:
+    """For each piece joining vertices ``firsts[p]`` to ``lasts[p]``, an upper bound
+    ``(P,)`` of the larger of its two distances from its own stretch of the polyline:
+    the stretch's largest distance from the piece, exactly (a move's farthest point from
+    a circle is an end or the foot of the centre on it), and the piece's largest
+    distance from the stretch, from samples ``tol / 32`` apart (a bound to ``tol / 64``)."""
+    out = np.zeros(len(pieces))
+    step = tol / 32
+    for p, (piece, i, j) in enumerate(zip(pieces, firsts, lasts)):
+        if j == i + 1:
+            continue
+        stretch = pts[i:j + 1]
+        a, b = stretch[:-1], stretch[1:]
+        if piece["kind"] == "line":
+            e = piece["end"] - piece["start"]
+            n = np.array([-e[1], e[0]]) / max(float(np.hypot(*e)), 1e-300)
+            to_piece = float(np.abs((stretch - piece["start"]) @ n).max())
+        else:
+            c, r = piece["centre"], piece["radius"]
+            ends = np.abs(np.hypot(*(stretch - c).T) - r).max()
+            ab = b - a
+            u = np.clip(((c - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0.0, 1.0)
+            foot = a + u[:, None] * ab
+            inner = float((r - np.hypot(*(foot - c).T)).max())
+            to_piece = max(float(ends), inner)
+        ab = b - a
+        length2 = np.maximum((ab * ab).sum(1), 1e-300)
+        for spacing in (tol / 4, step):              # coarse first; fine where it matters
+            samples, _ = sample_pieces([piece], spacing)
+            rel = samples[:, None, :] - a[None, :, :]
+            u = np.clip((rel * ab[None]).sum(2) / length2[None], 0.0, 1.0)
+            gap = np.hypot(*(rel - u[:, :, None] * ab[None]).transpose(2, 0, 1)).min(1)
+            out[p] = max(to_piece, float(gap.max()) + spacing / 2)
+            if out[p] <= tol:
+                break
+    return out
+
+
+# --------------------------------------------------------------------------- checking
+
+def sample_pieces(pieces: Sequence[dict], step: float, owners: bool = False):
+    """Points ``(S, 2)`` along planar pieces no farther than ``step`` apart (each piece's
+    ends included), and how far the chords between them may lie inside an arc (the
+    largest sagitta); with ``owners``, also the piece ``(S,)`` each point lies on."""
+    out, sagitta, owner = [], 0.0, []
+    for index, piece in enumerate(pieces):
+        start = _np(piece["start"])
+        end = _np(piece["end"])
+        if piece["kind"] == "line":
+            count = max(1, math.ceil(float(np.hypot(*(end - start))) / step))
+            u = np.linspace(0.0, 1.0, count + 1)[:, None]
+            out.append(start + u * (end - start))
+        elif piece["kind"] == "arc":
+            centre, radius, sweep = _np(piece["centre"]), float(piece["radius"]), float(piece["sweep"])
+            sense = 1.0 if float(_np(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
+            count = max(1, math.ceil(radius * sweep / step))
+            a0 = math.atan2(*(start - centre)[::-1])
+            phi = a0 + sense * np.linspace(0.0, sweep, count + 1)
+            arc = centre + radius * np.stack([np.cos(phi), np.sin(phi)], 1)
+            arc[0], arc[-1] = start, end
+            out.append(arc)
+            sagitta = max(sagitta, radius * (1 - math.cos(sweep / count / 2)))
+        else:
+            raise ValueError(f"cannot sample a piece of kind {piece['kind']!r} (lines and arcs only)")
+        owner.append(np.full(len(out[-1]), index))
+    points = np.concatenate(out)
+    return (points, sagitta, np.concatenate(owner)) if owners else (points, sagitta)
+
+
+def _edge_samples(verts: np.ndarray, step: float, edges: np.ndarray | None = None):
+    """Points along the polyline's edges (all, or ``edges``) at most ``step`` apart, with
+    the edge each lies on."""
+    edges = np.arange(len(verts) - 1) if edges is None else edges
+    a, b = verts[edges], verts[edges + 1]
+    counts = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / step)).astype(np.int64)
+    which = np.repeat(np.arange(len(edges)), counts + 1)
+    u = (np.arange(which.shape[0]) - np.repeat(np.cumsum(counts + 1) - (counts + 1), counts + 1)) \
+        / np.repeat(counts, counts + 1)
+    return a[which] + u[:, None] * (b[which] - a[which]), edges[which]
+
+
+def _np(value) -> np.ndarray:
+    if isinstance(value, Tensor):
+        return value.detach().cpu().double().numpy()
+    return np.asarray(value, dtype=np.float64)
+
+
+def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[float, float]:
+    """How far planar pieces and the polyline through ``vertices (M, 2)`` lie from each
+    other, both ways, as upper bounds: ``(polyline to pieces, pieces to polyline)``; ``inf``
+    where a side strays more than twice ``tol``.
+
+    Both sides are sampled at most ``step`` apart, and each side's samples are measured
+    against the other's (a k-d tree): a sample's distance bounds that of every point
+    within ``step / 2`` of it, the nearest sample of the other side is at most ``step / 2``
+    farther than the side itself, and an arc's chords lie at most their sagitta inside
+    it, so the bound adds ``step`` and the sagitta.  ``step`` is ``tol / 4`` first; where
+    that bound passes ``tol``, the pieces and moves near the samples that pass are
+    sampled again ``tol / 32`` apart (a bound within ``tol / 32`` of the truth).
+    """
+    verts = _np(vertices)
+    if len(verts) < 2:
+        chain, sagitta = sample_pieces(pieces, tol / 32)
+        return float(np.hypot(*(chain - verts[0]).T).max()) + sagitta + tol / 32, 0.0
+    bounds = []
+    for step in (tol / 4, tol / 32):
+        chain, sagitta, owner = sample_pieces(pieces, step, owners=True)
+        line, edge = _edge_samples(verts, step)
+        # Beyond twice the tolerance only "too far" matters (inf), and a k-d tree's
+        # search for a far point's nearest neighbour along a thin curve is slow.
+        reach = 2 * tol + step
+        to_pieces = cKDTree(chain).query(line, distance_upper_bound=reach)[0] + step + sagitta
+        to_line = cKDTree(line).query(chain, distance_upper_bound=reach)[0] + step
+        bounds = [float(to_pieces.max()), float(to_line.max())]
+        if max(bounds) <= tol or not np.isfinite(max(bounds)):
+            break
+    return bounds[0], bounds[1]

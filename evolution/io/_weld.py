@@ -1,0 +1,349 @@
+"""Arc welding of G-code: a program's tool paths replaced by fewer G2/G3 arcs and lines.
+
+:func:`weld_gcode` reads a program (:func:`~._gcode_read.read_gcode`), welds each tool
+path, and writes the program back with every other line as it was.  Each path gets:
+
+- the fewest G0 arcs and lines through its vertices that hold it within the tolerance
+  both ways (:func:`evolution.fitting.weld_polyline`: a dynamic program, checked);
+- where a family's ``fit`` is given, the G1 fit of the path (corners where the path
+  turns, tangent-continuous elsewhere), taken where it is checked within the tolerance
+  both ways and needs no more moves than the G0 welding;
+- its original moves where neither would make them fewer.
+
+Nothing is written unchecked: every piece is measured against its own path both ways
+(every point of the original moves within ``tol`` of what is written, every point of
+what is written within ``tol`` of the original moves) and must lie within the path's
+layer's bounding box grown by ``tol``; arcs of radius beyond ``max_radius`` are not
+written, and arcs a firmware would draw with chords cutting farther inside than the
+tolerance leaves are not either (``mm_per_arc_segment``, ``min_arc_segments``: Marlin's
+``MAX_ARC_SEGMENT_MM`` and ``MIN_CIRCLE_SEGMENTS``).  The tolerance is shared out: the
+printed digits' rounding and the firmware's chords come off it first.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..engine._data import densify
+from ..fitting._weld import deviation_both_ways, sample_pieces, weld_polyline
+from ._gcode_read import GcodeProgram, _read, read_gcode
+from ._gcode_write import write_gcode
+from ._many import fit_many
+
+__all__ = ["MAX_RADIUS", "PathWeld", "WeldReport", "weld_gcode"]
+
+#: Default largest arc radius written (mm).  ArcWelder's default: firmware computes an
+#: arc's segments from its radius and the centre's offset (I, J) in 32-bit floats, and
+#: beyond about 10 m the printed digits of I and J no longer place the arc within a
+#: printed unit; such an arc is as good as a line anyway (a sagitta of 0.5 mm over 200 mm).
+MAX_RADIUS = 9999.0
+
+#: G-code moves are sampled this many tolerances apart for a G1 fit: the moves are the
+#: path, and a curve held to their vertices only may bow away from a long move's middle.
+FIT_SPACING = 10.0
+
+
+@dataclass
+class PathWeld:
+    """What became of one tool path.
+
+    Attributes:
+        index: the path's index in :attr:`GcodeProgram.paths`.
+        feature: the slicer's name for what it prints (``;TYPE:``), or None.
+        kind: ``"g1"`` (the family's fit, tangent-continuous but at corners), ``"g0"`` (arcs
+            and lines through its vertices) or ``"kept"`` (its original moves).
+        reason: why, for a kept path or a G0 one where a fit was tried.
+        moves_in, moves_out: the path's moves before and after (arcs among them: ``arcs``).
+        deviation: the larger of the two distances between what is written and the
+            original moves (an upper bound; 0 for a kept path).
+        pieces: what is written (``curve.pieces()``-like dicts), None for a kept path.
+    """
+
+    index: int
+    feature: str | None
+    kind: str
+    reason: str
+    moves_in: int
+    moves_out: int
+    arcs: int
+    deviation: float
+    pieces: list | None = field(default=None, repr=False)
+
+
+@dataclass
+class WeldReport:
+    """The result of :func:`weld_gcode`: one :class:`PathWeld` per tool path, the written
+    program's ``text``, bytes in and out, the seconds it took, ``fits``: each path's G1
+    :class:`~evolution.FitResult` where one was tried (else None, or the exception), and
+    the ``program`` as read."""
+
+    paths: list[PathWeld]
+    text: str = field(repr=False)
+    bytes_in: int
+    bytes_out: int
+    seconds: float
+    tol: float
+    fits: list = field(default_factory=list, repr=False)
+    program: GcodeProgram | None = field(default=None, repr=False)
+
+    @property
+    def moves_in(self) -> int:
+        return sum(p.moves_in for p in self.paths)
+
+    @property
+    def moves_out(self) -> int:
+        return sum(p.moves_out for p in self.paths)
+
+    @property
+    def arcs(self) -> int:
+        return sum(p.arcs for p in self.paths)
+
+    @property
+    def max_deviation(self) -> float:
+        return max((p.deviation for p in self.paths), default=0.0)
+
+    def counts(self) -> Counter:
+        return Counter(p.kind for p in self.paths)
+
+    def summary(self, verbose: bool = False) -> str:
+        """The lines a welder's user reads: paths in, welded and kept (and why), moves in
+        and out, arcs, bytes, the largest deviation, time; per feature with ``verbose``."""
+        kinds = self.counts()
+        kept = Counter(p.reason for p in self.paths if p.kind == "kept")
+        rate = self.moves_in / self.seconds if self.seconds > 0 else math.inf
+        lines = [
+            f"{len(self.paths)} paths: {kinds['g1']} welded G1, {kinds['g0']} welded G0 arcs and lines, "
+            f"{kinds['kept']} kept" + (f" ({', '.join(f'{n} {why}' for why, n in kept.most_common())})"
+                                       if kept else ""),
+            f"moves {self.moves_in} -> {self.moves_out} ({self.arcs} arcs); bytes {self.bytes_in} -> "
+            f"{self.bytes_out} ({self.bytes_out / max(self.bytes_in, 1):.2f}x); largest deviation "
+            f"{self.max_deviation:.4g} (tol {self.tol:.4g}); {self.seconds:.1f} s, {rate:,.0f} moves/s",
+        ]
+        if verbose:
+            by = {}
+            for p in self.paths:
+                row = by.setdefault(p.feature or "(none)", Counter())
+                row.update(paths=1, moves_in=p.moves_in, moves_out=p.moves_out, arcs=p.arcs, **{p.kind: 1})
+            width = max(len(k) for k in by)
+            lines.append(f"{'feature':{width}s}  paths    g1    g0  kept  moves in  moves out   arcs")
+            for name, row in sorted(by.items(), key=lambda kv: -kv[1]["moves_in"]):
+                lines.append(f"{name:{width}s}  {row['paths']:5d} {row['g1']:5d} {row['g0']:5d} {row['kept']:5d}"
+                             f"  {row['moves_in']:8d}  {row['moves_out']:9d} {row['arcs']:6d}")
+        return "\n".join(lines)
+
+
+def firmware_chord_error(mm_per_arc_segment: float | None, min_arc_segments: int | None) -> Callable | None:
+    """``radius (R,) -> (R,)``: how far inside an arc a firmware's chords cut when it draws
+    chords of at most ``mm_per_arc_segment`` and at least ``min_arc_segments`` to a full
+    circle (Marlin: 1 mm and 72), or None where neither limit is given."""
+    if not mm_per_arc_segment and not min_arc_segments:
+        return None
+
+    def error(radius):
+        radius = np.asarray(radius, dtype=np.float64)
+        angle = np.full_like(radius, 2 * math.pi / min_arc_segments) if min_arc_segments else np.full_like(radius, np.inf)
+        if mm_per_arc_segment:
+            angle = np.minimum(angle, mm_per_arc_segment / np.maximum(radius, 1e-300))
+        angle = np.minimum(angle, math.pi)
+        finite = np.isfinite(radius)
+        return np.where(finite, np.where(finite, radius, 0.0) * (1 - np.cos(angle / 2)), 0.0)
+    return error
+
+
+def _numpy_pieces(pieces) -> list[dict]:
+    out = []
+    for p in pieces:
+        out.append({k: (v.detach().cpu().double().numpy() if isinstance(v, torch.Tensor) else v)
+                    for k, v in p.items()})
+    return out
+
+
+def _arc_through(start, middle, end) -> dict | None:
+    """The planar arc from ``start`` through ``middle`` to ``end``, or None (collinear)."""
+    a, b, c = start, middle, end
+    d = 2 * ((a[0] - c[0]) * (b[1] - c[1]) - (b[0] - c[0]) * (a[1] - c[1]))
+    if abs(d) < 1e-300:
+        return None
+    aa, bb, cc = a @ a, b @ b, c @ c
+    ux = (aa * (b[1] - c[1]) + bb * (c[1] - a[1]) + cc * (a[1] - b[1])) / d
+    uy = (aa * (c[0] - b[0]) + bb * (a[0] - c[0]) + cc * (b[0] - a[0])) / d
+    centre = np.array([ux, uy])
+    sense = 1.0 if ((b - a)[0] * (c - b)[1] - (b - a)[1] * (c - b)[0]) > 0 else -1.0
+    a0, a2 = math.atan2(*(a - centre)[::-1]), math.atan2(*(c - centre)[::-1])
+    sweep = (sense * (a2 - a0)) % (2 * math.pi)
+    return dict(kind="arc", start=a, end=c, centre=centre, radius=float(np.hypot(*(a - centre))),
+                normal=np.array(sense), sweep=sweep)
+
+
+def _snapped(pieces: list[dict], start: np.ndarray, end: np.ndarray) -> list[dict]:
+    """The chain with its first piece starting at ``start`` and its last ending at ``end``
+    exactly (an arc is redrawn through its middle), so that the welded block begins and
+    ends where the original moves did, without a micro-move between."""
+    pieces = [dict(p) for p in pieces]
+
+    def moved(piece, new_start, new_end):
+        if piece["kind"] == "line":
+            return dict(piece, start=new_start, end=new_end)
+        mid = _midpoint(piece)
+        return _arc_through(new_start, mid, new_end) or dict(kind="line", start=new_start, end=new_end)
+
+    pieces[0] = moved(pieces[0], start, pieces[0]["end"])
+    pieces[-1] = moved(pieces[-1], pieces[-1]["start"], end)
+    return pieces
+
+
+def _midpoint(piece: dict) -> np.ndarray:
+    if piece["kind"] == "line":
+        return 0.5 * (piece["start"] + piece["end"])
+    centre, radius, sweep = piece["centre"], piece["radius"], piece["sweep"]
+    sense = 1.0 if float(np.asarray(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
+    a0 = math.atan2(*(piece["start"] - centre)[::-1]) + sense * sweep / 2
+    return centre + radius * np.array([math.cos(a0), math.sin(a0)])
+
+
+def _admissible(pieces, vertices, tol, max_radius, chord_error, box) -> tuple[bool, float, str]:
+    """Whether pieces may replace the moves through ``vertices``: ``(ok, deviation, why)``."""
+    for p in pieces:
+        if p["kind"] not in ("line", "arc") or np.asarray(p["start"]).shape != (2,):
+            return False, math.inf, "not planar arcs and lines"
+        if p["kind"] == "arc":
+            if not float(p["radius"]) <= max_radius:
+                return False, math.inf, "radius beyond max_radius"
+            if chord_error is not None and float(chord_error(np.array([p["radius"]]))[0]) > tol:
+                return False, math.inf, "firmware chords too coarse"
+    there, back = deviation_both_ways(pieces, vertices, tol)
+    deviation = max(there, back)
+    if deviation > tol:
+        return False, deviation, "beyond tol"
+    lo, hi = box
+    samples, _ = sample_pieces(pieces, tol)
+    if (samples < lo - tol).any() or (samples > hi + tol).any():
+        return False, deviation, "outside the layer"
+    return True, deviation, ""
+
+
+def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None = None,
+               fit_options: dict | None = None, max_radius: float = MAX_RADIUS,
+               mm_per_arc_segment: float | None = None, min_arc_segments: int | None = None,
+               digits: int | None = None, workers: int | None = None,
+               progress: bool = False) -> WeldReport:
+    """Weld a G-code program's tool paths into arcs and lines within ``tol``.
+
+    Args:
+        source: a path (``.gz`` read decompressed), the program's text, or a
+            :class:`GcodeProgram`.
+        target: where to write the welded program (bytes that were not UTF-8 come back
+            unchanged), or None.
+        tol: the largest distance, both ways, between the written path and the original
+            moves (file units).
+        fit: a family's ``fit(points, tol=..., **fit_options) -> FitResult`` for G1 fits
+            (``arcsplines.fit``), or None for G0 welding only (fast).
+        max_radius: arcs of larger radius are written as lines (or not at all).
+        mm_per_arc_segment, min_arc_segments: the firmware's arc chords (Marlin: 1.0 and
+            72); the chords' distance inside each arc comes off the tolerance.  None: the
+            firmware is taken to draw arcs exactly.
+        digits: decimals of written coordinates; default the program's own (at least 3).
+        workers: processes for the G1 fits (:func:`~._many.fit_many`).
+        progress: a progress bar on stderr for the G1 fits.
+
+    Returns:
+        A :class:`WeldReport` (``summary()`` prints what a welder's user expects).
+    """
+    started = time.perf_counter()
+    if not tol > 0:
+        raise ValueError(f"tol must be positive, got {tol}")
+    if isinstance(source, GcodeProgram):
+        program = source
+        ends = source.line_ends or (source.newline,) * len(source.lines)
+        bytes_in = len("".join(l + e for l, e in zip(source.lines, ends)).encode("utf-8", "surrogateescape"))
+    else:
+        text = _read(source) if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
+                                                            and Path(source).is_file()) else source
+        program = read_gcode(text, min_points=3)
+        bytes_in = len(text.encode("utf-8", "surrogateescape"))
+    digits = max(3, program.xy_digits) if digits is None else int(digits)
+    chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
+    # Rounding to the printed digits moves an end by up to half a unit in x and y.
+    inner = tol - math.sqrt(2) * 0.5 * 10.0 ** -digits
+    if not inner > 0:
+        raise ValueError(f"tol {tol} is below what {digits} printed decimals resolve")
+    boxes = _layer_boxes(program)
+    vertices = [p.points.numpy() for p in program.paths]
+    welds: list[PathWeld] = []
+    g0 = []
+    for index, (path, pts) in enumerate(zip(program.paths, vertices)):
+        moves = len(pts) - 1
+        if moves < 2:
+            g0.append(None)
+            continue
+        pieces = weld_polyline(pts, inner, max_radius=max_radius, chord_error=chord_error)
+        g0.append(pieces if len(pieces) < moves else None)
+    fitted = [None] * len(vertices)
+    if fit is not None:
+        wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3]
+        if wanted:
+            sets = [densify(torch.from_numpy(vertices[i]), FIT_SPACING * tol) for i in wanted]
+            results = fit_many(fit, sets, workers=workers, progress=progress, tol=0.97 * inner,
+                               warn=False, **(fit_options or {}))
+            for i, result in zip(wanted, results):
+                fitted[i] = result
+    chosen = []
+    for index, (path, pts) in enumerate(zip(program.paths, vertices)):
+        moves = len(pts) - 1
+        box = boxes[path.z]
+        weld = PathWeld(index, path.feature, "kept", "", moves, moves, 0, 0.0)
+        candidates = []
+        result = fitted[index]
+        if isinstance(result, BaseException):
+            weld.reason = f"fit failed: {type(result).__name__}"
+        elif result is not None and not result.converged:
+            weld.reason = f"G1 fit {result.reason}"
+        elif result is not None:
+            candidates.append(("g1", _snapped(_numpy_pieces(result.pieces()), pts[0], pts[-1])))
+        if g0[index] is not None:
+            candidates.append(("g0", g0[index]))
+        best = None
+        for kind, pieces in candidates:
+            ok, deviation, why = _admissible(pieces, pts, tol, max_radius, chord_error, box)
+            if not ok:
+                weld.reason = weld.reason or f"{kind}: {why}"
+                continue
+            if best is None or len(pieces) < len(best[1]):
+                best = (kind, pieces, deviation)
+        if best is None:
+            weld.reason = weld.reason or ("one move" if moves < 2 else "no fewer moves")
+            chosen.append(None)
+        else:
+            kind, pieces, deviation = best
+            if kind == "g0" and fit is not None and not weld.reason:
+                weld.reason = "fewer moves G0"
+            weld.kind, weld.pieces, weld.deviation = kind, pieces, deviation
+            weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
+            chosen.append(pieces)
+        welds.append(weld)
+    text = write_gcode(None, chosen, program, digits=digits)
+    data = text.encode("utf-8", "surrogateescape")
+    if target is not None:
+        Path(target).write_bytes(data)
+    return WeldReport(welds, text, bytes_in, len(data), time.perf_counter() - started, tol, fitted,
+                      program)
+
+
+def _layer_boxes(program: GcodeProgram) -> dict:
+    """The bounding box ``(lo (2,), hi (2,))`` of every layer's tool paths, by height."""
+    boxes: dict = {}
+    for path in program.paths:
+        pts = path.points.numpy()
+        lo, hi = pts.min(0), pts.max(0)
+        if path.z in boxes:
+            lo, hi = np.minimum(lo, boxes[path.z][0]), np.maximum(hi, boxes[path.z][1])
+        boxes[path.z] = (lo, hi)
+    return boxes

@@ -1,0 +1,328 @@
+"""G0 welding of polylines (``evolution.fitting.weld_polyline``) and of G-code
+(``evolution.weld_gcode``), checked against independent references: brute-force
+distances between densely sampled pieces and moves, a dense scan of the circle family
+for feasibility, exhaustive search for the fewest pieces, and the reference G-code reader
+of the experiments (``experiments/gcode_reference.py``)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+import arcsplines
+import evolution
+from evolution.fitting import deviation_both_ways, weld_polyline
+from evolution.fitting._weld import _feasible
+from experiments import gcode_reference as reference
+
+DATA = Path(__file__).parent / "data"
+TOL = 0.025
+
+
+def _dense_piece(piece, step=1e-4) -> np.ndarray:
+    """Points along a planar piece at most ``step`` apart, written out here."""
+    a, b = np.asarray(piece["start"], float), np.asarray(piece["end"], float)
+    if piece["kind"] == "line":
+        n = max(2, int(np.hypot(*(b - a)) / step) + 2)
+        return a + np.linspace(0, 1, n)[:, None] * (b - a)
+    c, r, sweep = np.asarray(piece["centre"], float), float(piece["radius"]), float(piece["sweep"])
+    sense = 1.0 if float(np.asarray(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
+    start = math.atan2(a[1] - c[1], a[0] - c[0])
+    phi = start + sense * np.linspace(0, sweep, max(2, int(r * sweep / step) + 2))
+    return c + r * np.stack([np.cos(phi), np.sin(phi)], 1)
+
+
+def _dense_polyline(points, step=1e-4) -> np.ndarray:
+    return np.concatenate([_dense_piece(dict(kind="line", start=a, end=b), step)
+                           for a, b in zip(points[:-1], points[1:])])
+
+
+def _gap(queries, targets) -> float:
+    """The largest distance of ``queries`` to the nearest of ``targets`` (a k-d tree)."""
+    return float(cKDTree(targets).query(queries)[0].max())
+
+
+def both_ways(pieces, points) -> tuple[float, float]:
+    drawn = np.concatenate([_dense_piece(p) for p in pieces])
+    line = _dense_polyline(np.asarray(points, float))
+    return _gap(line, drawn), _gap(drawn, line)
+
+
+def _csv(name) -> np.ndarray:
+    return np.loadtxt(DATA / name, delimiter=",", skiprows=1)
+
+
+# ----------------------------------------------------------------------- weld_polyline
+def test_points_on_arcs_and_lines_come_back_as_those_pieces():
+    # A line, a quarter circle of radius 5 tangent to it, a line again: vertices on them.
+    line1 = np.stack([np.linspace(0, 10, 6), np.zeros(6)], 1)
+    phi = np.linspace(-math.pi / 2, 0, 17)[1:]
+    arc = np.stack([10 + 5 * np.cos(phi), 5 + 5 * np.sin(phi)], 1)
+    line2 = np.stack([np.full(5, 15.0), np.linspace(5, 12, 6)[1:]], 1)
+    pts = np.concatenate([line1, arc, line2])
+    pieces = weld_polyline(pts, TOL)
+    assert [p["kind"] for p in pieces] == ["line", "arc", "line"]
+    assert pieces[1]["radius"] == pytest.approx(5.0, rel=1e-12)
+    np.testing.assert_allclose(pieces[1]["centre"], [10.0, 5.0], atol=1e-12)
+    assert pieces[0]["last"] == 5 and pieces[1]["last"] in (20, 21)   # the last vertex: line or arc
+    assert max(both_ways(pieces, pts)) <= TOL
+
+
+def test_a_full_circle_is_two_arcs_major_arcs_included():
+    phi = np.linspace(0, 2 * math.pi, 73)
+    pts = np.stack([3 * np.cos(phi), 3 * np.sin(phi)], 1)
+    pieces = weld_polyline(pts, TOL)
+    assert len(pieces) == 2 and {p["kind"] for p in pieces} == {"arc"}
+    assert sum(p["sweep"] for p in pieces) == pytest.approx(2 * math.pi, abs=1e-9)
+    assert max(both_ways(pieces, pts)) <= TOL
+
+
+@pytest.mark.parametrize("name", ["zigzag_hairpins.csv", "small_feature_lobe.csv", "gap_fill_a.csv",
+                                  "many_corners.csv"])
+def test_real_paths_are_held_both_ways(name):
+    pts = _csv(name)
+    pieces = weld_polyline(pts, TOL)
+    there, back = both_ways(pieces, pts)
+    assert there <= TOL + 1e-6 and back <= TOL + 1e-6
+    # Consecutive pieces share their ends, which are the path's vertices, in order.
+    assert [p["first"] for p in pieces[1:]] == [p["last"] for p in pieces[:-1]]
+    assert pieces[0]["first"] == 0 and pieces[-1]["last"] == len(pts) - 1
+    for p in pieces:
+        np.testing.assert_array_equal(p["start"], pts[p["first"]])
+        np.testing.assert_array_equal(p["end"], pts[p["last"]])
+    # The library's own bound is an upper bound of the brute-force distances.
+    bound = deviation_both_ways(pieces, pts, TOL)
+    assert bound[0] >= there - 1e-9 and bound[1] >= back - 1e-9
+
+
+def test_zigzag_hairpins_are_corners_between_lines():
+    pts = _csv("zigzag_hairpins.csv")
+    pieces = weld_polyline(pts, TOL)
+    moves = pts[1:] - pts[:-1]
+    turns = np.degrees(np.abs(np.arctan2(moves[:-1, 0] * moves[1:, 1] - moves[:-1, 1] * moves[1:, 0],
+                                         (moves[:-1] * moves[1:]).sum(1))))
+    # Each hairpin turns back in two turns of 65-115 degrees about a move one extrusion
+    # width long: both are corners of the welded path, not points inside a piece.
+    sharp = {k + 1 for k in np.flatnonzero(turns > 60)}
+    joints = {p["first"] for p in pieces}
+    assert len(sharp) >= 14 and sharp <= joints
+
+
+def _feasible_by_scan(x, y, h, tol):
+    """Whether some circle through (±h, 0) passes within tol of every point, by a dense
+    scan of its parameter (the circle's signed curvature)."""
+    kappa = np.linspace(-0.999 / h, 0.999 / h, 40001)
+    y0 = np.where(kappa == 0, np.inf, np.sqrt(np.maximum(1 / np.maximum(kappa * kappa, 1e-300) - h * h, 0))
+                  * np.sign(kappa))
+    ok = np.ones_like(kappa, dtype=bool)
+    for xi, yi in zip(x, y):
+        # |‖q − c‖ − R| as |‖q − c‖² − R²| / (‖q − c‖ + R): no cancellation for flat circles
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            r = np.hypot(h, y0)
+            d = np.abs(xi * xi + yi * yi - h * h - 2 * yi * y0) / (np.hypot(xi, yi - y0) + r)
+        d = np.where(np.isinf(y0), abs(yi), d)
+        ok &= d <= tol
+    return bool(ok.any())
+
+
+def test_feasibility_agrees_with_a_scan_of_the_circles():
+    g = np.random.default_rng(5)
+    agree = checked = 0
+    for _ in range(300):
+        h = g.uniform(0.5, 3.0)
+        k = g.integers(2, 7)
+        # points near a random circle through the ends, some pushed off it
+        kappa = g.uniform(-0.9, 0.9) / h
+        y0 = math.copysign(math.sqrt(max(1 / kappa ** 2 - h * h, 0)), kappa) if kappa else math.inf
+        xs = g.uniform(-0.9 * h, 0.9 * h, k)
+        if math.isinf(y0):
+            ys = np.zeros(k)
+        else:
+            r = math.hypot(h, y0)
+            ys = y0 - np.sign(y0) * np.sqrt(np.maximum(r * r - xs * xs, 0))
+        ys = ys + g.normal(0, 1.2 * TOL, k)
+        lam, ok = _feasible(xs[None], ys[None], np.array([h]), np.ones((1, k), bool), TOL,
+                            np.array([np.tan(0.5 * (math.pi - math.radians(2))) / (2 * h)]))
+        scan = _feasible_by_scan(xs, ys, h, TOL)
+        margin = _feasible_by_scan(xs, ys, h, TOL * 0.995) == _feasible_by_scan(xs, ys, h, TOL * 1.005)
+        if not margin:
+            continue                                   # too close to call at scan resolution
+        checked += 1
+        agree += bool(ok[0]) == scan
+        if ok[0]:                                      # the chosen circle holds every point
+            yc = 0.5 / lam[0] if lam[0] else math.inf
+            d = np.abs(ys) if math.isinf(yc) else np.abs(np.hypot(xs, ys - yc) - math.hypot(h, yc))
+            assert d.max() <= TOL * (1 + 1e-9)
+    assert checked > 200 and agree == checked
+
+
+def test_the_fewest_pieces_match_an_exhaustive_search():
+    # Vertices only (both_ways=False, no move points): every split of a short polyline into
+    # runs is tried, each run held by a circle through its ends (the dense scan).
+    g = np.random.default_rng(11)
+    for trial in range(6):
+        n = 8
+        t = np.sort(g.uniform(0, 4, n))
+        pts = np.stack([t, 0.3 * np.sin(1.7 * t + trial)], 1) + g.normal(0, 0.01, (n, 2))
+
+        def holds(i, j):
+            if j == i + 1:
+                return True
+            a, b = pts[i], pts[j]
+            e = (b - a) / np.hypot(*(b - a))
+            rel = pts[i + 1:j] - 0.5 * (a + b)
+            x, y = rel @ e, rel @ np.array([-e[1], e[0]])
+            return bool(np.all(np.diff(np.concatenate([[-np.hypot(*(b - a)) / 2], x])) > -2 * TOL)) and \
+                _feasible_by_scan(x, y, np.hypot(*(b - a)) / 2, TOL)
+
+        best = min(len(cuts) + 1 for r in range(n - 1) for cuts in itertools.combinations(range(1, n - 1), r)
+                   if all(holds(i, j) for i, j in zip((0,) + cuts, cuts + (n - 1,))))
+        assert len(weld_polyline(pts, TOL, both_ways=False)) == best
+
+
+def test_radius_and_firmware_limits():
+    phi = np.linspace(0, 0.02, 12)
+    big = np.stack([2000 * np.sin(phi), 2000 * (1 - np.cos(phi))], 1)      # radius 2 m, 40 mm
+    assert [p["kind"] for p in weld_polyline(big, TOL)] == ["arc"]
+    limited = weld_polyline(big, TOL, max_radius=1000)
+    assert all(p["kind"] == "line" for p in limited) and max(both_ways(limited, big)) <= TOL
+    phi = np.linspace(0, math.pi, 30)
+    small = np.stack([0.5 * np.cos(phi), 0.5 * np.sin(phi)], 1)             # radius 0.5 mm
+    assert any(p["kind"] == "arc" for p in weld_polyline(small, TOL))
+    coarse = evolution.io._weld.firmware_chord_error(2.0, None)             # 2 mm chords
+    assert all(p["kind"] == "line" for p in weld_polyline(small, TOL, chord_error=coarse))
+    marlin = evolution.io._weld.firmware_chord_error(1.0, 72)
+    assert float(marlin(np.array([0.5]))[0]) == pytest.approx(0.5 * (1 - math.cos(math.pi / 72)))
+
+
+def test_bad_polylines_are_named():
+    with pytest.raises(ValueError, match="M >= 2"):
+        weld_polyline(np.zeros((1, 2)), TOL)
+    with pytest.raises(ValueError, match="no length"):
+        weld_polyline(np.zeros((4, 2)), TOL)
+    with pytest.raises(ValueError, match="tol must be positive"):
+        weld_polyline(np.eye(2), 0.0)
+
+
+# ----------------------------------------------------------------------------- G-code
+def _cutting_runs(reading):
+    runs, run = [], []
+    for m in reading.moves:
+        if m.cutting and m.de > 0 and np.any(m.end[:2] != m.start[:2]):
+            run.append(m)
+        elif run:
+            runs.append(run)
+            run = []
+    return runs + ([run] if run else [])
+
+
+def _check_program(before: str, after: str, tol: float):
+    """Both ways with the reference reader: every original extruding move within tol of the
+    written extruding moves, every written one within tol of the original ones; the same
+    extrusion and end position."""
+    a, b = reference.read(before), reference.read(after)
+    original = [np.concatenate([m.samples[:, :2] for m in r]) for r in _cutting_runs(a)]
+    written = [np.concatenate([m.samples[:, :2] for m in r]) for r in _cutting_runs(b)]
+    orig_dense = np.concatenate([_dense_polyline(p, 0.004) for p in original])
+    writ_dense = np.concatenate([_dense_polyline(p, 0.004) for p in written])
+    assert _gap(orig_dense, writ_dense) <= tol + 0.004
+    assert _gap(writ_dense, orig_dense) <= tol + 0.004
+    assert b.e == pytest.approx(a.e, abs=1e-6) and np.allclose(b.position, a.position)
+    return a, b
+
+
+def test_weld_gcode_on_a_real_print_is_within_tol_both_ways_and_smaller(tmp_path):
+    source = DATA / "bee.gcode"
+    out = tmp_path / "bee_arcs.gcode"
+    report = evolution.weld_gcode(source, out, tol=TOL)                       # G0 only
+    before, after = source.read_text(), out.read_text()
+    _check_program(before, after, TOL)
+    assert report.bytes_out < report.bytes_in == source.stat().st_size
+    assert report.moves_out <= report.moves_in and report.max_deviation <= TOL
+    # Every line that is not a move of a welded path is kept, in order.
+    welded = {i for w in report.paths if w.kind != "kept"
+              for i in range(report.program.paths[w.index].first_line, report.program.paths[w.index].last_line + 1)}
+    kept = [line for i, line in enumerate(before.splitlines()) if i not in welded]
+    it = iter(after.splitlines())
+    assert all(any(line == other for other in it) for line in kept)
+
+
+def test_weld_gcode_welds_paths_and_starts_and_ends_where_they_did(tmp_path):
+    # A closed loop with arcs and corners, sampled as a slicer does, then a zig-zag.
+    from experiments.cli_example import demo_print
+    text = demo_print(layers=1)
+    report = evolution.weld_gcode(text, tol=TOL, fit=arcsplines.fit, workers=1)
+    a, b = _check_program(text, report.text, TOL)
+    assert report.moves_out < 0.2 * report.moves_in and report.arcs >= 5
+    starts = [r[0].start for r in _cutting_runs(a)]
+    ends = [r[-1].end for r in _cutting_runs(a)]
+    for run in _cutting_runs(b):
+        assert any(np.allclose(run[0].start, s, atol=1e-9) for s in starts)
+        assert any(np.allclose(run[-1].end, e, atol=1e-9) for e in ends)
+    # no micro-moves: no written move shorter than the shortest original one
+    shortest = min(np.hypot(*(m.end - m.start)[:2]) for m in a.cutting)
+    assert min(np.hypot(*(m.end - m.start)[:2]) for m in b.cutting if m.code == "G1") >= 0.5 * shortest
+
+
+class _LoopingResult:
+    """A fit gone wrong: it reports success, but its second piece is an arc that swings
+    40 mm off the path and back."""
+
+    converged, reason = True, "tolerance"
+
+    def __init__(self, result, far):
+        self.curve, self._pieces, self._far = result.curve, result.pieces(), far
+
+    def pieces(self):
+        p, far = self._pieces, self._far
+        return p[:1] + [dict(kind="arc", start=p[0]["end"], end=p[-1]["end"], centre=far,
+                             radius=float((p[0]["end"] - far).norm()),
+                             normal=torch.tensor(1.0, dtype=torch.float64), sweep=5.0)]
+
+
+def _looping_fit(points, **options):
+    far = torch.as_tensor(points)[len(points) // 2] + torch.tensor([40.0, 0.0], dtype=torch.float64)
+    return _LoopingResult(arcsplines.fit(points, **options), far)
+
+
+def test_a_fit_that_goes_wrong_is_never_written(tmp_path):
+    from experiments.cli_example import demo_print
+    text = demo_print(layers=1)
+    report = evolution.weld_gcode(text, tol=TOL, fit=_looping_fit, workers=1)
+    assert all(w.kind != "g1" for w in report.paths)
+    assert any(w.reason.startswith("g1:") for w in report.paths)
+    _check_program(text, report.text, TOL)
+    # No written coordinate leaves the layer's box of input moves by more than tol.
+    a, b = reference.read(text), reference.read(report.text)
+    lo = np.min([m.samples[:, :2].min(0) for m in a.cutting], 0)
+    hi = np.max([m.samples[:, :2].max(0) for m in a.cutting], 0)
+    drawn = np.concatenate([m.samples[:, :2] for m in b.cutting])
+    assert (drawn >= lo - TOL).all() and (drawn <= hi + TOL).all()
+
+
+def test_bytes_that_are_not_utf8_pass_through(tmp_path):
+    source = DATA / "bee.gcode"
+    raw = source.read_bytes()
+    odd = raw.replace(b"\n", b"\n; caf\xe9 \xff Windows-1252\n", 1)
+    path = tmp_path / "odd.gcode"
+    path.write_bytes(odd)
+    out = tmp_path / "odd_arcs.gcode"
+    evolution.weld_gcode(path, out, tol=TOL)
+    assert b"; caf\xe9 \xff Windows-1252\n" in out.read_bytes()
+    assert out.read_bytes().startswith(odd.split(b"\n", 2)[0])
+
+
+def test_the_command_line_welds_and_summarises(tmp_path, capsys):
+    out = tmp_path / "bee.gcode"
+    assert arcsplines._files.main(["fit", str(DATA / "bee.gcode"), "-o", str(out), "--g0", "-v",
+                            "-o", str(tmp_path / "bee.svg")]) == 0
+    text = capsys.readouterr().out
+    assert "paths:" in text and "moves" in text and "bytes" in text and "moves/s" in text
+    assert (tmp_path / "bee.svg").stat().st_size > 0
+    _check_program((DATA / "bee.gcode").read_text(), out.read_text(), TOL)
