@@ -7,9 +7,10 @@ excerpts committed under ``tests/data``), weld at ±0.025 mm and measure the res
 this bench's own reader (:mod:`experiments.gcode_reference`, independent of the
 library's), layer by layer:
 
-- *within tol* (both ways): an original tool path counts when every point of its moves
-  lies within tol of the written extruding moves of its layer, and every point of the
-  written moves that replaced it within tol of the original moves of the layer;
+- *within tol* (both ways): an original run of extruding moves (as this bench's reader
+  splits them) counts when every point of its moves lies within tol of the written
+  extruding moves of its layer; *written runs off* counts the written runs with a point
+  farther than tol from the original moves of the layer;
 - moves in and out (extruding), the greedy G0 welder's pieces on the same paths
   (:mod:`experiments.greedy_arcs`, every vertex within tol), the fewest G0 pieces that
   hold the vertices only (``weld_polyline(both_ways=False)``: the lower reference for
@@ -177,7 +178,7 @@ def bench_print(name: str, text: str, g0_only: bool, workers: int | None) -> dic
         row["moves_out"] += p.moves_out
         row["arcs"] += p.arcs
     return {
-        "paths": len(program.paths), "within_tol": measured["within"],
+        "paths": len(program.paths), "runs": measured["paths"], "within_tol": measured["within"],
         "written_runs_off": measured["written_runs_off"],
         "g1": report.counts()["g1"], "g0": report.counts()["g0"], "kept": report.counts()["kept"],
         "moves_in": report.moves_in, "moves_out": report.moves_out, "arcs": report.arcs,
@@ -230,8 +231,8 @@ def main(argv=None) -> dict:
     for name, text in prints(args.quick, args.excerpts).items():
         rows[name] = bench_print(name, text, args.g0, args.workers)
         r = rows[name]
-        print(f"{name:28s} paths {r['paths']:5d}  within tol {r['within_tol']:5d} (written runs off "
-              f"{r['written_runs_off']})  G1 {r['g1']} G0 {r['g0']} kept {r['kept']}  moves "
+        print(f"{name:28s} paths {r['paths']:5d}  runs within tol {r['within_tol']} of {r['runs']} "
+              f"(written runs off {r['written_runs_off']})  G1 {r['g1']} G0 {r['g0']} kept {r['kept']}  moves "
               f"{r['moves_in']} -> {r['moves_out']} ({r['arcs']} arcs)  greedy {r['greedy_g0']}  "
               f"optimal G0 {r['optimal_g0_vertices']} / {r['optimal_g0_both_ways']}  bytes "
               f"{r['bytes_out'] / r['bytes_in']:.2f}x  deviation {r['max_deviation']:.4f}  "

@@ -71,7 +71,7 @@ def read(text: str, extruding: bool | None = None, sagitta: float = 1e-7) -> Rea
         code = re.sub(r"\(.*?\)", "", raw).split(";")[0].strip().upper()
         if not code:
             continue
-        tokens = [(a, float(b)) for a, b in _TOKEN.findall(code)]
+        tokens = [(a, float(b)) for a, b in _TOKEN.findall(code) if b.count(".") <= 1 and b not in ".+-"]
         if tokens:
             rows.append((index, tokens))
     if extruding is None:

@@ -187,14 +187,14 @@ def test_read_cnc_program_without_e(tmp_path):
     assert path.extrusion is None and path.e_start is None and path.feed == 600 and path.z == -1
     np.testing.assert_array_equal(path.points.numpy(), [[0, 0], [10, 0], [10, 10], [0, 10], [0, 0]])
     assert (path.first_line, path.last_line) == (4, 7)
-    # written back as lines: no E words, F on the first move, the rest verbatim
+    # written back as lines: no E words, F on the first move, numbers without trailing
+    # zeros (as slicers write them), the rest verbatim
     f64 = dict(dtype=torch.float64)
     corners = [torch.tensor(p, **f64) for p in [(0, 0), (10, 0), (10, 10), (0, 10), (0, 0)]]
     lines = [dict(kind="line", start=a, end=b) for a, b in zip(corners[:-1], corners[1:])]
     out = write_gcode(None, [lines], program)
     assert out.splitlines() == text.splitlines()[:4] + [
-        "G1 X10.0000 Y0.0000 F600", "G1 X10.0000 Y10.0000", "G1 X0.0000 Y10.0000",
-        "G1 X0.0000 Y0.0000", "G0 Z5"]
+        "G1 X10 Y0 F600", "G1 X10 Y10", "G1 X0 Y10", "G1 X0 Y0", "G0 Z5"]
     with pytest.raises(ValueError, match="decimals"):
         write_gcode(None, [lines], read_gcode(text.replace("X10 F600", "X10.00001 F600")), digits=4)
 

@@ -326,3 +326,14 @@ def test_the_command_line_welds_and_summarises(tmp_path, capsys):
     assert "paths:" in text and "moves" in text and "bytes" in text and "moves/s" in text
     assert (tmp_path / "bee.svg").stat().st_size > 0
     _check_program((DATA / "bee.gcode").read_text(), out.read_text(), TOL)
+
+
+def test_bench_gcode_on_the_committed_excerpts(tmp_path):
+    from experiments import bench_gcode
+
+    table = bench_gcode.main(["--quick", "--excerpts", "--g0", "--out", str(tmp_path)])
+    row = table["excerpt bee.gcode"]
+    assert row["within_tol"] == row["runs"] > 0 and row["written_runs_off"] == 0
+    assert row["moves_out"] <= row["greedy_g0"] and row["bytes_out"] < row["bytes_in"]
+    assert row["optimal_g0_vertices"] <= row["greedy_g0"]
+    assert (tmp_path / "bench_gcode" / "bench_gcode.json").exists()

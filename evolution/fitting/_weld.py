@@ -125,10 +125,11 @@ def _feasible(x: np.ndarray, y: np.ndarray, h: np.ndarray, valid: np.ndarray, to
 
 
 def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex: np.ndarray,
-               i: int, stop: int, tol: float, max_radius: float, chord_error):
-    """The runs ``i..j`` (``j`` in ``i+1..stop``) that one piece holds: ``(ends (J,),
-    lam (J,))`` of the feasible ones, λ in each run's chord frame."""
-    js = np.arange(i + 1, stop + 1)
+               i: int, start: int, stop: int, tol: float, max_radius: float, chord_error):
+    """The runs ``i..j`` (``j`` in ``start..stop``) that one piece holds: ``(ends (J,),
+    lam (J,), side (J,))`` of the feasible ones, λ in each run's chord frame and the side
+    of the chord its points are on."""
+    js = np.arange(start, stop + 1)
     a = points[i]
     b = points[js]
     chord = b - a
@@ -249,7 +250,9 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
         Pieces as ``curve.pieces()`` gives them, planar numpy: ``kind`` ``"line"`` or
         ``"arc"``, ``start``, ``end`` ``(2,)``; arcs ``centre (2,)``, ``radius``,
         ``normal`` (+1 counter-clockwise, −1 clockwise), ``sweep`` (radians, up to
-        nearly 2π); and ``first``, ``last``, the vertices each piece joins.
+        nearly 2π); ``first``, ``last``, the vertices each piece joins; and with
+        ``both_ways`` ``deviation``, an upper bound of the larger distance between the
+        piece and its stretch of the polyline, both ways.
         Two consecutive vertices are always joined by their move, so there is always a
         segmentation; where moves of zero length repeat a vertex they are skipped.
     """
@@ -278,14 +281,18 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
     # The runs from each vertex, found once (λ of each); later rounds drop excluded ones.
     runs = []
     for i in range(m - 1):
-        window = _WINDOW
+        window, done, found = _WINDOW, i + 1, []
         while True:
+            # Only the run ends not tried yet (each run's points are its own, whatever the
+            # window).
             stop = min(m - 1, i + window)
-            ends, lams, sides = _runs_from(pts, dense, owner, vertex, i, stop, tol, max_radius,
-                                           chord_error)
+            found.append(_runs_from(pts, dense, owner, vertex, i, done, stop, tol, max_radius,
+                                    chord_error))
+            ends = found[-1][0]
             if stop == m - 1 or not len(ends) or ends[-1] < i + window - 2:
                 break
-            window *= 2
+            done, window = stop + 1, window * 2
+        ends, lams, sides = (np.concatenate(part) for part in zip(*found))
         if not len(ends) or ends[0] != i + 1:
             # A move is always a piece of its own (its line holds it exactly).
             ends, lams, sides = (np.concatenate([[i + 1], ends]), np.concatenate([[0.0], lams]),
@@ -311,6 +318,8 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
         worst = _own_deviations(pieces, pts, [i for i, _ in chain], [j for _, j in chain], tol)
         missed = [run for run, w in zip(chain, worst) if run[1] > run[0] + 1 and w > tol]
         if not missed:
+            for piece, w in zip(pieces, worst):
+                piece["deviation"] = float(w)
             return pieces
         for i, j in missed:
             del runs[i][j]
@@ -318,9 +327,10 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
     out = []
     for (i, j), piece, w in zip(chain, pieces, worst):
         if j > i + 1 and w > tol:
-            out += [_piece(pts[k], pts[k + 1], 0.0, 1.0, int(index[k]), int(index[k + 1])) for k in range(i, j)]
+            out += [dict(_piece(pts[k], pts[k + 1], 0.0, 1.0, int(index[k]), int(index[k + 1])), deviation=0.0)
+                    for k in range(i, j)]
         else:
-            out.append(piece)
+            out.append(dict(piece, deviation=float(w)))
     return out
 
 

@@ -219,8 +219,11 @@ def _admissible(pieces, vertices, tol, max_radius, chord_error, box) -> tuple[bo
                 return False, math.inf, "radius beyond max_radius"
             if chord_error is not None and float(chord_error(np.array([p["radius"]]))[0]) > tol:
                 return False, math.inf, "firmware chords too coarse"
-    there, back = deviation_both_ways(pieces, vertices, tol)
-    deviation = max(there, back)
+    if all("deviation" in p for p in pieces):
+        # Measured piece by piece against its own stretch when it was welded.
+        deviation = max(p["deviation"] for p in pieces)
+    else:
+        deviation = max(deviation_both_ways(pieces, vertices, tol))
     if deviation > tol:
         return False, deviation, "beyond tol"
     lo, hi = box
