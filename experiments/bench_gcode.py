@@ -193,11 +193,14 @@ def bench_print(name: str, text: str, g0_only: bool, workers: int | None) -> dic
 
 
 def _figure(out: Path, rows: dict) -> None:
-    """The ten worst paths of the first print, before (grey) and after (red/blue)."""
-    name, row = next(iter(rows.items()))
+    """The ten worst paths of the print with the most paths, before (grey) and after
+    (red arcs, blue lines)."""
+    name, row = max(rows.items(), key=lambda kv: kv[1]["runs"])
     text, welded = row["_texts"]
     before, after = read(text), read(welded)
     fig, axes = common.plt.subplots(2, 5, figsize=(15, 6))
+    for ax in axes.flat[len(row["worst_paths"]):]:
+        ax.axis("off")
     for ax, (d, z, line) in zip(axes.flat, row["worst_paths"]):
         runs = [r for r in _cutting_runs(before) if r[0].line == line]
         if not runs:
