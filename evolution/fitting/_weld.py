@@ -431,8 +431,8 @@ def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[f
     within ``step / 2`` of it, the nearest sample of the other side is at most ``step / 2``
     farther than the side itself, and an arc's chords lie at most their sagitta inside
     it, so the bound adds ``step`` and the sagitta.  ``step`` is ``tol / 4`` first; where
-    that bound passes ``tol``, the pieces and moves near the samples that pass are
-    sampled again ``tol / 32`` apart (a bound within ``tol / 32`` of the truth).
+    that bound passes ``tol``, both sides are sampled again ``tol / 32`` apart (a bound
+    within ``tol / 32`` of the truth).
     """
     verts = _np(vertices)
     if len(verts) < 2:
@@ -440,8 +440,8 @@ def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[f
         return float(np.hypot(*(chain - verts[0]).T).max()) + sagitta + tol / 32, 0.0
     bounds = []
     for step in (tol / 4, tol / 32):
-        chain, sagitta, owner = sample_pieces(pieces, step, owners=True)
-        line, edge = _edge_samples(verts, step)
+        chain, sagitta = sample_pieces(pieces, step)
+        line, _ = _edge_samples(verts, step)
         # Beyond twice the tolerance only "too far" matters (inf), and a k-d tree's
         # search for a far point's nearest neighbour along a thin curve is slow.
         reach = 2 * tol + step
