@@ -265,7 +265,7 @@ def _plot_pieces(out: Path, drawn, polylines) -> None:
             ax.plot(line[:, 0], line[:, 1], color="tab:red" if piece["kind"] == "arc" else "tab:blue", lw=0.8)
     ax.set_aspect("equal")
     ax.set_title("written: arcs red, lines blue; original vertices grey")
-    fig.savefig(out, dpi=120)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 
