@@ -337,3 +337,13 @@ def test_bench_gcode_on_the_committed_excerpts(tmp_path):
     assert row["moves_out"] <= row["greedy_g0"] and row["bytes_out"] < row["bytes_in"]
     assert row["optimal_g0_vertices"] <= row["greedy_g0"]
     assert (tmp_path / "bench_gcode" / "bench_gcode.json").exists()
+
+
+def test_the_command_line_reads_gzipped_gcode(tmp_path):
+    import gzip
+
+    source = tmp_path / "bee.gcode.gz"
+    source.write_bytes(gzip.compress((DATA / "bee.gcode").read_bytes()))
+    out = tmp_path / "bee_arcs.gcode"
+    assert arcsplines._files.main(["fit", str(source), "--g0", "-q", "-o", str(out)]) == 0
+    _check_program((DATA / "bee.gcode").read_text(), out.read_text(), TOL)

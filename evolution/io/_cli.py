@@ -131,7 +131,9 @@ def _fit_command(args, name: str, fit: Callable, segments: Callable[[int], dict]
         raise _Fail(f"{name} fits open curves only (--closed)")
     if args.tol is not None and not args.tol > 0:
         raise _Fail(f"--tol must be positive, got {args.tol}")
-    gcode = source.suffix.lower() in GCODE_SUFFIXES
+    # G-code may come gzip-compressed (print.gcode.gz): its kind is the suffix before .gz
+    gcode = (source.with_suffix("") if source.suffix.lower() == ".gz" else source).suffix.lower() \
+        in GCODE_SUFFIXES
     options = dict(loss=args.loss)
     if args.corners is not None:
         options["corners"] = args.corners
