@@ -374,12 +374,12 @@ def _own_deviations(pieces, pts: np.ndarray, firsts, lasts, tol: float) -> np.nd
 
 # --------------------------------------------------------------------------- checking
 
-def sample_pieces(pieces: Sequence[dict], step: float, owners: bool = False):
+def sample_pieces(pieces: Sequence[dict], step: float) -> tuple[np.ndarray, float]:
     """Points ``(S, 2)`` along planar pieces no farther than ``step`` apart (each piece's
     ends included), and how far the chords between them may lie inside an arc (the
-    largest sagitta); with ``owners``, also the piece ``(S,)`` each point lies on."""
-    out, sagitta, owner = [], 0.0, []
-    for index, piece in enumerate(pieces):
+    largest sagitta)."""
+    out, sagitta = [], 0.0
+    for piece in pieces:
         start = _np(piece["start"])
         end = _np(piece["end"])
         if piece["kind"] == "line":
@@ -398,21 +398,17 @@ def sample_pieces(pieces: Sequence[dict], step: float, owners: bool = False):
             sagitta = max(sagitta, radius * (1 - math.cos(sweep / count / 2)))
         else:
             raise ValueError(f"cannot sample a piece of kind {piece['kind']!r} (lines and arcs only)")
-        owner.append(np.full(len(out[-1]), index))
-    points = np.concatenate(out)
-    return (points, sagitta, np.concatenate(owner)) if owners else (points, sagitta)
+    return np.concatenate(out), sagitta
 
 
-def _edge_samples(verts: np.ndarray, step: float, edges: np.ndarray | None = None):
-    """Points along the polyline's edges (all, or ``edges``) at most ``step`` apart, with
-    the edge each lies on."""
-    edges = np.arange(len(verts) - 1) if edges is None else edges
-    a, b = verts[edges], verts[edges + 1]
+def _edge_samples(verts: np.ndarray, step: float) -> np.ndarray:
+    """Points ``(S, 2)`` along the polyline's edges, ends included, at most ``step`` apart."""
+    a, b = verts[:-1], verts[1:]
     counts = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / step)).astype(np.int64)
-    which = np.repeat(np.arange(len(edges)), counts + 1)
+    which = np.repeat(np.arange(len(a)), counts + 1)
     u = (np.arange(which.shape[0]) - np.repeat(np.cumsum(counts + 1) - (counts + 1), counts + 1)) \
         / np.repeat(counts, counts + 1)
-    return a[which] + u[:, None] * (b[which] - a[which]), edges[which]
+    return a[which] + u[:, None] * (b[which] - a[which])
 
 
 def _np(value) -> np.ndarray:
@@ -441,7 +437,7 @@ def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[f
     bounds = []
     for step in (tol / 4, tol / 32):
         chain, sagitta = sample_pieces(pieces, step)
-        line, _ = _edge_samples(verts, step)
+        line = _edge_samples(verts, step)
         # Beyond twice the tolerance only "too far" matters (inf), and a k-d tree's
         # search for a far point's nearest neighbour along a thin curve is slow.
         reach = 2 * tol + step

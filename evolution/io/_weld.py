@@ -282,7 +282,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     vertices = [p.points.numpy() for p in program.paths]
     welds: list[PathWeld] = []
     g0 = []
-    for index, (path, pts) in enumerate(zip(program.paths, vertices)):
+    for pts in vertices:
         moves = len(pts) - 1
         if moves < 2:
             g0.append(None)
