@@ -347,3 +347,156 @@ def test_the_command_line_reads_gzipped_gcode(tmp_path):
     out = tmp_path / "bee_arcs.gcode"
     assert arcsplines._files.main(["fit", str(source), "--g0", "-q", "-o", str(out)]) == 0
     _check_program((DATA / "bee.gcode").read_text(), out.read_text(), TOL)
+
+
+def _gcode(paths, *, relative_e: bool = False, header: str = "") -> str:
+    """A program printing each polyline ``(M, 2)`` at z = 0.2 with 0.05 E per mm."""
+    lines = ["G21", "G90", "M83" if relative_e else "M82", "G92 E0", header, "G1 Z0.2 F3000"]
+    e = 0.0
+    for pts in paths:
+        lines.append(f"G0 X{pts[0][0]:.3f} Y{pts[0][1]:.3f}")
+        lines.append(";TYPE:Perimeter")
+        for a, b in zip(pts[:-1], pts[1:]):
+            de = 0.05 * float(np.hypot(*(np.round(b, 3) - np.round(a, 3))))
+            e += de
+            lines.append(f"G1 X{b[0]:.3f} Y{b[1]:.3f} E{de if relative_e else e:.5f}")
+    return "\n".join(line for line in lines if line) + "\n"
+
+
+def _tangent_jumps(pieces) -> np.ndarray:
+    """The tangent jumps (radians) at a chain's joints, from the pieces' own geometry."""
+    def tangent(piece, at):
+        if piece["kind"] == "line":
+            d = np.asarray(piece["end"], float) - np.asarray(piece["start"], float)
+        else:
+            r = np.asarray(piece[at], float) - np.asarray(piece["centre"], float)
+            d = float(np.asarray(piece["normal"]).reshape(-1)[0]) * np.array([-r[1], r[0]])
+        return d / np.linalg.norm(d)
+    return np.array([math.acos(min(1.0, float(tangent(a, "end") @ tangent(b, "start"))))
+                     for a, b in zip(pieces[:-1], pieces[1:])])
+
+
+def _loop(n, centre, radius, phase=0.3):
+    phi = phase + np.linspace(0, 2 * np.pi, n + 1)
+    pts = centre + radius * np.stack([np.cos(phi), np.sin(phi)], 1)
+    pts[-1] = pts[0]
+    return pts
+
+
+def test_loops_are_fitted_closed_smooth_through_their_seam():
+    # A circle sampled as a perimeter, and a rounded rectangle whose seam is mid-side:
+    # fitted open, the seam is a joint the data do not turn at; fitted closed, it is G1.
+    circle = _loop(72, np.array([100.0, 100.0]), 5.0)
+    t = np.linspace(0, 1, 30)[:-1, None]
+    corners = [np.array(c) for c in ([120, 90], [140, 90], [140, 100], [120, 100])]
+    rect = []
+    for k, c in enumerate(corners):
+        d = corners[(k + 1) % 4] - c
+        rect.append(c + t * d)
+    rect = np.concatenate(rect)
+    rect = np.roll(rect, -14, axis=0)                                  # start mid-side
+    rect = np.concatenate([rect, rect[:1]])
+    text = _gcode([circle, rect])
+    report = evolution.weld_gcode(text, tol=TOL, fit=arcsplines.fit, workers=1)
+    _check_program(text, report.text, TOL)
+    circle_weld, rect_weld = report.paths
+    assert circle_weld.kind == "g1" and circle_weld.moves_out == 2 and circle_weld.arcs == 2
+    assert np.allclose(circle_weld.pieces[0]["start"], circle[0], atol=1e-12)
+    assert np.allclose(circle_weld.pieces[-1]["end"], circle[0], atol=1e-12)
+    assert _tangent_jumps(circle_weld.pieces + circle_weld.pieces[:1]).max() < 1e-3
+    assert rect_weld.kind == "g1" and rect_weld.moves_out == 5 and rect_weld.arcs == 0
+    jumps = _tangent_jumps(rect_weld.pieces + rect_weld.pieces[:1])
+    assert np.sort(jumps)[-4:] == pytest.approx([math.pi / 2] * 4, abs=1e-3)
+    assert np.sort(jumps)[0] < 1e-3                                    # the seam, mid-side
+
+
+# ------------------------------------------------------------------- G1 joints for a weld
+def _g1_chain_samples(spacing=0.45):
+    """Vertices a slicer would write along a tangent-continuous chain: an arc of radius
+    3, an S-bend into an arc of radius 8 the other way, then a line."""
+    pts, heading, at = [], 0.0, np.zeros(2)
+    for radius, sweep in ((3.0, 1.2), (-8.0, 0.9), (math.inf, 0.0)):
+        length = 4.0 if math.isinf(radius) else abs(radius) * sweep
+        n = max(2, int(length / spacing))
+        for s in np.linspace(0, length, n + 1)[1 if pts else 0:]:
+            if math.isinf(radius):
+                p = at + s * np.array([math.cos(heading), math.sin(heading)])
+            else:
+                phi = s / radius
+                p = at + radius * np.array([math.sin(heading + phi) - math.sin(heading),
+                                            -math.cos(heading + phi) + math.cos(heading)])
+            pts.append(p)
+        at = pts[-1]
+        heading += 0.0 if math.isinf(radius) else length / radius
+    return np.array(pts)
+
+
+def test_smooth_joints_makes_a_weld_of_a_smooth_path_tangent_continuous():
+    from evolution.fitting import joint_turns, smooth_joints, G1_JUMP
+
+    pts = _g1_chain_samples()
+    weld = weld_polyline(pts, TOL)
+    assert len(weld) >= 3 and joint_turns(weld).max() > 20 * G1_JUMP     # the weld kinks
+    smooth = smooth_joints(weld, pts, TOL)
+    assert len(smooth) == len(weld)
+    assert joint_turns(smooth).max() < G1_JUMP                           # by construction
+    assert max(both_ways(smooth, pts)) <= TOL + 1e-4                     # measured here
+    assert np.array_equal(smooth[0]["start"], pts[0]) and np.array_equal(smooth[-1]["end"], pts[-1])
+    for a, b in zip(smooth[:-1], smooth[1:]):
+        assert np.allclose(a["end"], b["start"], atol=1e-12)
+
+
+def test_smooth_joints_leaves_corners_and_hairpins():
+    from evolution.fitting import joint_turns, smooth_joints
+
+    square = np.array([[0, 0], [2, 0], [4, 0], [4, 3], [4, 6], [0, 6], [0, 0]], float)
+    weld = weld_polyline(square, TOL)
+    assert smooth_joints(weld, square, TOL) == weld
+    pts = _csv("zigzag_hairpins.csv")
+    weld = weld_polyline(pts, TOL)
+    smooth = smooth_joints(weld, pts, TOL)
+    turns, before = joint_turns(smooth), joint_turns(weld)
+    # The hairpins are cut by a short move: two turns of about 90 degrees each.
+    corners = before > evolution.fitting.CORNER_ANGLE
+    assert corners.sum() >= 15 and (turns[corners] > evolution.fitting.CORNER_ANGLE).all()
+    at = [k for k in np.nonzero(corners)[0]]
+    assert all(np.array_equal(smooth[k]["end"], weld[k]["end"]) for k in at)      # where they were
+    assert max(both_ways(smooth, pts)) <= TOL + 1e-4
+
+
+def test_the_chain_jacobian_matches_finite_differences():
+    from evolution.fitting import _smooth
+
+    rng = np.random.default_rng(3)
+    count, start, end = 4, np.array([0.0, 0.0]), np.array([4.0, 0.3])
+    x = np.concatenate([[0.3], (np.array([[1, 0.4], [2, 0.5], [3, 0.3]]) + 0.05 * rng.normal(size=(3, 2))).ravel()])
+    points, owner = rng.normal(size=(25, 2)) + [2.0, 0.3], rng.integers(0, count, 25)
+    joints, tangents, curvatures, *derivatives = _smooth._chain_derivatives(x, start, end, count)
+    _, jacobian = _smooth._distances(joints, tangents, curvatures, points, owner, derivatives)
+    numeric = np.empty_like(jacobian)
+    for i in range(x.size):
+        step = np.zeros_like(x)
+        step[i] = 1e-6
+        plus = _smooth._distances(*_smooth._chain(x + step, start, end, count), points, owner)
+        minus = _smooth._distances(*_smooth._chain(x - step, start, end, count), points, owner)
+        numeric[:, i] = (plus - minus) / 2e-6
+    assert np.abs(jacobian - numeric).max() <= 1e-7 * max(1.0, np.abs(numeric).max())
+    # The distance is the exact distance from each piece's circle.
+    d = _smooth._distances(joints, tangents, curvatures, points, owner)
+    centre = joints[owner] + np.stack([-tangents[owner, 1], tangents[owner, 0]], 1) / curvatures[owner, None]
+    exact = np.hypot(*(points - centre).T) - 1 / np.abs(curvatures[owner])
+    assert np.allclose(np.abs(d), np.abs(exact), atol=1e-12)
+
+
+def test_weld_gcode_counts_the_joints_left_kinked():
+    pts = _csv("small_feature_lobe.csv")
+    text = _gcode([pts])
+    report = evolution.weld_gcode(text, tol=TOL)
+    _check_program(text, report.text, TOL)
+    from evolution.fitting import CORNER_ANGLE, G1_JUMP, joint_turns
+    (weld,) = report.paths
+    turns = joint_turns(weld.pieces)
+    assert weld.kinks == ((turns >= G1_JUMP) & (turns <= CORNER_ANGLE)).sum()
+    raw = joint_turns(weld_polyline(pts, TOL - math.sqrt(2) * 0.5e-3))
+    assert weld.kinks < 0.5 * ((raw >= G1_JUMP) & (raw <= CORNER_ANGLE)).sum()
+    assert f"{report.kinks} joints neither G1 nor corners" in report.summary()

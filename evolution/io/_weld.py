@@ -4,7 +4,9 @@
 path, and writes the program back with every other line as it was.  Each path gets:
 
 - the fewest G0 arcs and lines through its vertices that hold it within the tolerance
-  both ways (:func:`evolution.fitting.weld_polyline`: a dynamic program, checked);
+  both ways (:func:`evolution.fitting.weld_polyline`: a dynamic program, checked), its
+  joints then made tangent-continuous wherever the path does not turn there and as many
+  pieces still hold it (:func:`evolution.fitting.smooth_joints`);
 - where a family's ``fit`` is given, the G1 fit of the path (corners where the path
   turns, tangent-continuous elsewhere), taken where it is checked within the tolerance
   both ways and needs no more moves than the G0 welding;
@@ -33,6 +35,8 @@ import numpy as np
 import torch
 
 from ..engine._data import densify
+from ..fitting._runs import CORNER_ANGLE
+from ..fitting._smooth import G1_JUMP, joint_turns, smooth_joints
 from ..fitting._weld import deviation_both_ways, sample_pieces, weld_polyline
 from ._gcode_read import GcodeProgram, _read, read_gcode
 from ._gcode_write import write_gcode
@@ -59,11 +63,16 @@ class PathWeld:
         index: the path's index in :attr:`GcodeProgram.paths`.
         feature: the slicer's name for what it prints (``;TYPE:``), or None.
         kind: ``"g1"`` (the family's fit, tangent-continuous but at corners), ``"g0"`` (arcs
-            and lines through its vertices) or ``"kept"`` (its original moves).
+            and lines through its vertices, their joints made tangent-continuous where the
+            path does not turn and the tolerance allows) or ``"kept"`` (its original moves).
         reason: why, for a kept path or a G0 one where a fit was tried.
         moves_in, moves_out: the path's moves before and after (arcs among them: ``arcs``).
         deviation: the larger of the two distances between what is written and the
             original moves (an upper bound; 0 for a kept path).
+        kinks: joints of what is written that are neither G1 (a tangent jump below
+            :data:`~evolution.fitting.G1_JUMP`) nor corners (above
+            :data:`~evolution.fitting.CORNER_ANGLE`): where no tangent-continuous chain of
+            as many pieces holds the tolerance.
         pieces: what is written (``curve.pieces()``-like dicts), None for a kept path.
     """
 
@@ -75,6 +84,7 @@ class PathWeld:
     moves_out: int
     arcs: int
     deviation: float
+    kinks: int = 0
     pieces: list | None = field(default=None, repr=False)
 
 
@@ -107,6 +117,10 @@ class WeldReport:
         return sum(p.arcs for p in self.paths)
 
     @property
+    def kinks(self) -> int:
+        return sum(p.kinks for p in self.paths)
+
+    @property
     def max_deviation(self) -> float:
         return max((p.deviation for p in self.paths), default=0.0)
 
@@ -123,7 +137,8 @@ class WeldReport:
             f"{len(self.paths)} paths: {kinds['g1']} welded G1, {kinds['g0']} welded G0 arcs and lines, "
             f"{kinds['kept']} kept" + (f" ({', '.join(f'{n} {why}' for why, n in kept.most_common())})"
                                        if kept else ""),
-            f"moves {self.moves_in} -> {self.moves_out} ({self.arcs} arcs); bytes {self.bytes_in} -> "
+            f"moves {self.moves_in} -> {self.moves_out} ({self.arcs} arcs, {self.kinks} joints neither "
+            f"G1 nor corners); bytes {self.bytes_in} -> "
             f"{self.bytes_out} ({self.bytes_out / max(self.bytes_in, 1):.2f}x); largest deviation "
             f"{self.max_deviation:.4g} (tol {self.tol:.4g}); {self.seconds:.1f} s, {rate:,.0f} moves/s",
         ]
@@ -131,12 +146,13 @@ class WeldReport:
             by = {}
             for p in self.paths:
                 row = by.setdefault(p.feature or "(none)", Counter())
-                row.update(paths=1, moves_in=p.moves_in, moves_out=p.moves_out, arcs=p.arcs, **{p.kind: 1})
+                row.update(paths=1, moves_in=p.moves_in, moves_out=p.moves_out, arcs=p.arcs,
+                           kinks=p.kinks, **{p.kind: 1})
             width = max(len(k) for k in by)
-            lines.append(f"{'feature':{width}s}  paths    g1    g0  kept  moves in  moves out   arcs")
+            lines.append(f"{'feature':{width}s}  paths    g1    g0  kept  moves in  moves out   arcs  kinks")
             for name, row in sorted(by.items(), key=lambda kv: -kv[1]["moves_in"]):
                 lines.append(f"{name:{width}s}  {row['paths']:5d} {row['g1']:5d} {row['g0']:5d} {row['kept']:5d}"
-                             f"  {row['moves_in']:8d}  {row['moves_out']:9d} {row['arcs']:6d}")
+                             f"  {row['moves_in']:8d}  {row['moves_out']:9d} {row['arcs']:6d} {row['kinks']:6d}")
         return "\n".join(lines)
 
 
@@ -200,12 +216,66 @@ def _snapped(pieces: list[dict], start: np.ndarray, end: np.ndarray) -> list[dic
     return pieces
 
 
+def _angle(vector) -> float:
+    return math.atan2(vector[1], vector[0])
+
+
+def _sense(piece: dict) -> float:
+    return 1.0 if float(np.asarray(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
+
+
+def _split(piece: dict, point: np.ndarray) -> tuple[dict, dict]:
+    """The piece cut in two at its point nearest ``point`` (2,); a part may be empty."""
+    start, end = piece["start"], piece["end"]
+    if piece["kind"] == "line":
+        chord = end - start
+        u = float(np.clip((point - start) @ chord / max(chord @ chord, 1e-300), 0.0, 1.0))
+        cut = start + u * chord
+        return dict(piece, end=cut), dict(piece, start=cut)
+    centre, radius, sweep, sense = piece["centre"], float(piece["radius"]), float(piece["sweep"]), \
+        _sense(piece)
+    a0 = _angle(start - centre)
+    theta = (sense * (_angle(point - centre) - a0)) % (2 * math.pi)
+    if theta > sweep:                                  # beyond the arc: its nearer end
+        theta = sweep if theta - sweep < 2 * math.pi - theta else 0.0
+    cut = centre + radius * np.array([math.cos(a0 + sense * theta), math.sin(a0 + sense * theta)])
+    return dict(piece, end=cut, sweep=theta), dict(piece, start=cut, sweep=sweep - theta)
+
+
+def _length(piece: dict) -> float:
+    if piece["kind"] == "line":
+        return float(np.hypot(*(piece["end"] - piece["start"])))
+    return float(piece["radius"]) * float(piece["sweep"])
+
+
+def _distance(piece: dict, point: np.ndarray) -> float:
+    first, _ = _split(piece, point)
+    return float(np.hypot(*(first["end"] - point)))
+
+
+def _rotated(pieces: list[dict], start: np.ndarray, tiny: float) -> list[dict]:
+    """A closed chain reordered to begin and end at its point nearest ``start``: the piece
+    there is cut in two, and parts shorter than ``tiny`` are dropped.  A piece that would
+    then close on itself (one circle) is written as two halves, since a G2/G3 whose end is
+    its start is a full circle to some firmware and nothing to others."""
+    k = min(range(len(pieces)), key=lambda i: _distance(pieces[i], start))
+    before, after = _split(pieces[k], start)
+    chain = [p for p in [after] + pieces[k + 1:] + pieces[:k] + [before] if _length(p) > tiny]
+    out = []
+    for piece in chain:
+        if piece["kind"] == "arc" and float(piece["sweep"]) > math.pi and \
+                np.hypot(*(piece["end"] - piece["start"])) <= tiny:
+            out.extend(_split(piece, _midpoint(piece)))
+        else:
+            out.append(piece)
+    return out
+
+
 def _midpoint(piece: dict) -> np.ndarray:
     if piece["kind"] == "line":
         return 0.5 * (piece["start"] + piece["end"])
-    centre, radius, sweep = piece["centre"], piece["radius"], piece["sweep"]
-    sense = 1.0 if float(np.asarray(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
-    a0 = math.atan2(*(piece["start"] - centre)[::-1]) + sense * sweep / 2
+    centre, radius, sweep, sense = piece["centre"], piece["radius"], piece["sweep"], _sense(piece)
+    a0 = _angle(piece["start"] - centre) + sense * sweep / 2
     return centre + radius * np.array([math.cos(a0), math.sin(a0)])
 
 
@@ -288,48 +358,70 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             g0.append(None)
             continue
         pieces = weld_polyline(pts, inner, max_radius=max_radius, chord_error=chord_error)
+        if len(pieces) < moves:
+            pieces = smooth_joints(pieces, pts, inner, max_radius=max_radius, chord_error=chord_error)
         g0.append(pieces if len(pieces) < moves else None)
+    # A path that ends where it began is a loop: it is fitted both open and closed.  The
+    # closed fit is smooth through the seam unless the data turn there (a circle is one
+    # arc, not three on one circle); the open one has a joint at the path's start for
+    # free, where the closed one must be cut (one piece more) unless a joint falls there.
+    rounding = math.sqrt(2) * 10.0 ** -digits
+    loops = [len(pts) > 4 and float(np.hypot(*(pts[-1] - pts[0]))) <= rounding for pts in vertices]
     fitted = [None] * len(vertices)
+    fitted_closed = [None] * len(vertices)
     if fit is not None:
         wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3]
-        if wanted:
-            sets = [densify(torch.from_numpy(vertices[i]), FIT_SPACING * tol) for i in wanted]
+        jobs = [(i, False) for i in wanted] + [(i, True) for i in wanted if loops[i]]
+        if jobs:
+            sets = [densify(torch.from_numpy(vertices[i]), FIT_SPACING * tol)[:-1 if closed else None]
+                    for i, closed in jobs]
             results = fit_many(fit, sets, workers=workers, progress=progress, tol=0.97 * inner,
-                               warn=False, **(fit_options or {}))
-            for i, result in zip(wanted, results):
-                fitted[i] = result
+                               warn=False, each=[{"closed": closed} for _, closed in jobs],
+                               **(fit_options or {}))
+            for (i, closed), result in zip(jobs, results):
+                (fitted_closed if closed else fitted)[i] = result
     chosen = []
     for index, (path, pts) in enumerate(zip(program.paths, vertices)):
         moves = len(pts) - 1
         box = boxes[path.z]
         weld = PathWeld(index, path.feature, "kept", "", moves, moves, 0, 0.0)
-        candidates = []
-        result = fitted[index]
-        if isinstance(result, BaseException):
-            weld.reason = f"fit failed: {type(result).__name__}"
-        elif result is not None and not result.converged:
-            weld.reason = f"G1 fit {result.reason}"
-        elif result is not None:
-            candidates.append(("g1", _snapped(_numpy_pieces(result.pieces()), pts[0], pts[-1])))
+        candidates, failures = [], []
+        for closed, result in ((True, fitted_closed[index]), (False, fitted[index])):
+            if isinstance(result, BaseException):
+                failures.append(f"fit failed: {type(result).__name__}")
+            elif result is not None and not result.converged:
+                failures.append(f"G1 fit {result.reason}")
+            elif result is not None:
+                # Arcs flatter than the firmware's limit are their chords (then measured).
+                pieces = [dict(kind="line", start=p["start"], end=p["end"])
+                          if p["kind"] == "arc" and not float(p["radius"]) <= max_radius else p
+                          for p in _numpy_pieces(result.pieces())]
+                if closed:
+                    pieces = _rotated(pieces, pts[0], 1e-3 * tol)
+                candidates.append(("g1", _snapped(pieces, pts[0], pts[-1]), result))
         if g0[index] is not None:
-            candidates.append(("g0", g0[index]))
+            candidates.append(("g0", g0[index], None))
         best = None
-        for kind, pieces in candidates:
+        for kind, pieces, result in candidates:
             ok, deviation, why = _admissible(pieces, pts, tol, max_radius, chord_error, box)
             if not ok:
-                weld.reason = weld.reason or f"{kind}: {why}"
-                continue
-            if best is None or len(pieces) < len(best[1]):
-                best = (kind, pieces, deviation)
+                failures.append(f"{kind}: {why}")
+            elif best is None or len(pieces) < len(best[1]):
+                best = (kind, pieces, deviation, result)
         if best is None:
-            weld.reason = weld.reason or ("one move" if moves < 2 else "no fewer moves")
+            weld.reason = failures[0] if failures else ("one move" if moves < 2 else "no fewer moves")
             chosen.append(None)
         else:
-            kind, pieces, deviation = best
-            if kind == "g0" and fit is not None and not weld.reason:
-                weld.reason = "fewer moves G0"
+            kind, pieces, deviation, result = best
+            if kind == "g1":
+                fitted[index] = result
+            elif fit is not None and moves > 2:
+                g1_failed = [f for f in failures if not f.startswith("g0")]
+                weld.reason = g1_failed[0] if g1_failed else "fewer moves G0"
             weld.kind, weld.pieces, weld.deviation = kind, pieces, deviation
             weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
+            turns = joint_turns(pieces)
+            weld.kinks = int(((turns >= G1_JUMP) & (turns <= CORNER_ANGLE)).sum())
             chosen.append(pieces)
         welds.append(weld)
     text = write_gcode(None, chosen, program, digits=digits)

@@ -1,0 +1,250 @@
+"""G1 joints for a G0 weld: the same pieces, moved until their tangents agree.
+
+:func:`weld_polyline` joins its arcs and lines at vertices of the polyline, and the
+tangent jumps at every joint.  Where the data turn there (a hairpin, a polygon's corner)
+that is right; elsewhere the jump is an artefact of the joints being vertices.
+:func:`smooth_joints` takes each *stretch* of pieces between true corners (joints that
+turn by more than ``corner_angle``) and looks for a tangent-continuous chain of as many
+pieces with the same ends: the chain is given by the start tangent and the inner joints,
+each piece being the one arc (or line) that leaves its start along the tangent the
+previous piece ends with and reaches its end.  So a chain of ``n`` pieces has ``2n − 1``
+parameters and is G1 by construction; they are fitted to the stretch's vertices and the
+points along its moves (each held by the piece its weld gave it), first by least squares,
+then by a smooth stand-in for the largest distance.  A stretch is replaced only where its
+chain is measured within ``tol`` both ways (:func:`deviation_both_ways`) and keeps to the
+radius and firmware limits; otherwise its G0 pieces stay.
+
+For a piece from ``a`` with unit tangent ``t`` to ``b`` (chord ``c = b − a``), the
+curvature is ``κ = 2 (t × c) / |c|²``, the end tangent is ``t`` reflected in the chord,
+and the signed distance of a point ``p`` from its circle is ``2f / (1 + √(1 + 2κf))``
+with ``f = κ|q|²/2 − q·n`` (``q = p − a``, ``n`` the left normal of ``t``): exact, and a
+line's distance ``−q·n`` where κ = 0, so arcs pass into lines without a special case.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ._runs import CORNER_ANGLE
+from ._weld import _edge_samples, deviation_both_ways
+
+__all__ = ["G1_JUMP", "joint_turns", "smooth_joints"]
+
+#: The tangent jump (radians) below which a joint counts as G1.
+G1_JUMP = 1e-3
+
+#: Exponent of the smooth stand-in for the largest distance (the sum of ``d^(2P)``).
+_POWER = 4
+
+#: A least-squares chain farther than this many tolerances from a point is not tried
+#: further: the minimax step after it lowered the largest distance by a third at most.
+_HOPELESS = 2.0
+
+#: Evaluations per parameter a least-squares stage may take.
+_EVALUATIONS = 30
+
+
+def _tangents(piece: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Unit tangents ``(2,)`` at a planar piece's start and end."""
+    start, end = np.asarray(piece["start"], float), np.asarray(piece["end"], float)
+    if piece["kind"] == "line":
+        d = (end - start) / np.hypot(*(end - start))
+        return d, d
+    centre = np.asarray(piece["centre"], float)
+    sense = 1.0 if float(np.asarray(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
+
+    def at(point):
+        r = (point - centre) / np.hypot(*(point - centre))
+        return sense * np.array([-r[1], r[0]])
+    return at(start), at(end)
+
+
+def joint_turns(pieces: list[dict]) -> np.ndarray:
+    """The tangent jump (radians) at each of the ``len(pieces) − 1`` joints of a chain."""
+    out = np.empty(max(len(pieces) - 1, 0))
+    for k, (a, b) in enumerate(zip(pieces[:-1], pieces[1:])):
+        out[k] = math.acos(float(np.clip(_tangents(a)[1] @ _tangents(b)[0], -1.0, 1.0)))
+    return out
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _chain(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
+    """Joints ``(n + 1, 2)``, start tangents ``(n, 2)`` and curvatures ``(n,)`` of the G1
+    chain of ``count`` pieces with parameters ``x = [θ0, J_1, ..., J_{n-1}]``."""
+    joints = np.concatenate([start[None], x[1:].reshape(count - 1, 2), end[None]])
+    tangents, curvatures = np.empty((count, 2)), np.empty(count)
+    t = np.array([math.cos(x[0]), math.sin(x[0])])
+    for k in range(count):
+        c = joints[k + 1] - joints[k]
+        cc = max(float(c @ c), 1e-300)
+        tangents[k], curvatures[k] = t, 2.0 * _cross(t, c) / cc
+        t = 2.0 * (t @ c) / cc * c - t                       # reflected in the chord
+    return joints, tangents, curvatures
+
+
+def _chain_derivatives(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
+    """:func:`_chain` with the derivatives of joints ``(n + 1, 2, m)``, tangents
+    ``(n, 2, m)`` and curvatures ``(n, m)`` with respect to the ``m = 2n − 1`` parameters,
+    carried forward along the chain (forward mode, one pass)."""
+    m = x.size
+    joints, tangents, curvatures = _chain(x, start, end, count)
+    d_joints = np.zeros((count + 1, 2, m))
+    for k in range(1, count):
+        d_joints[k, 0, 2 * k - 1] = d_joints[k, 1, 2 * k] = 1.0
+    d_tangents, d_curvatures = np.zeros((count, 2, m)), np.zeros((count, m))
+    dt = np.zeros((2, m))
+    dt[:, 0] = [-math.sin(x[0]), math.cos(x[0])]
+    for k in range(count):
+        t, c = tangents[k], joints[k + 1] - joints[k]
+        dc = d_joints[k + 1] - d_joints[k]
+        cc = max(float(c @ c), 1e-300)
+        dcc = 2.0 * c @ dc
+        d_tangents[k] = dt
+        d_cross = dt[0] * c[1] + t[0] * dc[1] - dt[1] * c[0] - t[1] * dc[0]
+        d_curvatures[k] = 2.0 * d_cross / cc - curvatures[k] * dcc / cc
+        along = float(t @ c) / cc
+        d_along = (c @ dt + t @ dc) / cc - along * dcc / cc
+        dt = 2.0 * (np.outer(c, d_along) + along * dc) - dt
+    return joints, tangents, curvatures, d_joints, d_tangents, d_curvatures
+
+
+def _distances(joints, tangents, curvatures, points, owner, derivatives=None):
+    """Signed distance ``(P,)`` of each point from the circle of the piece that holds it;
+    with the chain's ``derivatives`` (of :func:`_chain_derivatives`), also their
+    Jacobian ``(P, m)``."""
+    q = points - joints[owner]
+    t, kappa = tangents[owner], curvatures[owner]
+    f = 0.5 * kappa * (q * q).sum(1) - (q[:, 0] * -t[:, 1] + q[:, 1] * t[:, 0])
+    h = np.sqrt(np.maximum(1.0 + 2.0 * kappa * f, 0.0))
+    d = 2.0 * f / (1.0 + h)
+    if derivatives is None:
+        return d
+    d_joints, d_tangents, d_curvatures = derivatives
+    dq = -d_joints[owner]                                    # (P, 2, m)
+    dt, dk = d_tangents[owner], d_curvatures[owner]
+    df = (0.5 * dk * (q * q).sum(1)[:, None] + kappa[:, None] * np.einsum("pi,pim->pm", q, dq)
+          + dq[:, 0] * t[:, 1, None] - dq[:, 1] * t[:, 0, None]
+          + q[:, 0, None] * dt[:, 1] - q[:, 1, None] * dt[:, 0])
+    dh = (dk * f[:, None] + kappa[:, None] * df) / np.maximum(h, 1e-300)[:, None]
+    return d, 2.0 * df / (1.0 + h)[:, None] - (2.0 * f / (1.0 + h) ** 2)[:, None] * dh
+
+
+def _pieces(joints, tangents, curvatures, firsts, lasts) -> list[dict]:
+    out = []
+    for k in range(len(curvatures)):
+        a, b, t, kappa = joints[k], joints[k + 1], tangents[k], curvatures[k]
+        c = b - a
+        if abs(kappa) * math.hypot(*c) < 1e-12:
+            out.append(dict(kind="line", start=a, end=b, first=firsts[k], last=lasts[k]))
+            continue
+        centre = a + np.array([-t[1], t[0]]) / kappa
+        half = math.atan2(abs(_cross(t, c)), float(t @ c))         # angle of chord to tangent
+        out.append(dict(kind="arc", start=a, end=b, centre=centre, radius=1.0 / abs(kappa),
+                        normal=np.array(1.0 if kappa > 0 else -1.0), sweep=2.0 * half,
+                        first=firsts[k], last=lasts[k]))
+    return out
+
+
+def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius: float,
+                    chord_error: Callable | None) -> list[dict] | None:
+    """A G1 chain of as many pieces as ``pieces`` (a stretch of a weld of ``pts``, with
+    ``first``/``last`` vertex indices), within ``tol`` both ways, or None."""
+    count = len(pieces)
+    firsts = [p["first"] for p in pieces]
+    lasts = [p["last"] for p in pieces]
+    verts = pts[firsts[0]:lasts[-1] + 1]
+    samples = _edge_samples(verts, 2.0 * tol)
+    # Each sample belongs to the piece whose vertex range holds its move.
+    steps = np.maximum(1, np.ceil(np.hypot(*np.diff(verts, axis=0).T) / (2.0 * tol))).astype(int)
+    move = np.repeat(np.arange(len(verts) - 1), steps + 1) + firsts[0]
+    owner = np.searchsorted(np.asarray(lasts), move, side="right")
+    owner = np.minimum(owner, count - 1)
+    start, end = verts[0], verts[-1]
+    t0 = _tangents(pieces[0])[0]
+    x = np.concatenate([[math.atan2(t0[1], t0[0])],
+                        np.asarray([p["end"] for p in pieces[:-1]], float).reshape(-1)])
+    scale = np.concatenate([[1.0], np.full(2 * (count - 1), tol)])
+
+    def residuals(power):
+        def f(x):
+            d = _distances(*_chain(x, start, end, count), samples, owner) / tol
+            return d if power == 1 else np.sign(d) * np.abs(d) ** power
+        return f
+
+    def jacobian(power):
+        def jac(x):
+            joints, tangents, curvatures, *derivatives = _chain_derivatives(x, start, end, count)
+            d, dd = _distances(joints, tangents, curvatures, samples, owner, derivatives)
+            d, dd = d / tol, dd / tol
+            return dd if power == 1 else (power * np.abs(d) ** (power - 1))[:, None] * dd
+        return jac
+    try:
+        fitted = least_squares(residuals(1), x, jac=jacobian(1), x_scale=scale, method="lm",
+                               xtol=1e-8, max_nfev=_EVALUATIONS * x.size)
+        x, worst = fitted.x, float(np.abs(fitted.fun).max(initial=0.0))
+        if worst > _HOPELESS:
+            return None
+        if worst > 0.7:                  # least squares leave the most room to the minimax
+            x = least_squares(residuals(_POWER), x, jac=jacobian(_POWER), x_scale=scale,
+                              method="lm", xtol=1e-6, ftol=1e-6, max_nfev=_EVALUATIONS * x.size).x
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    if not np.isfinite(x).all():
+        return None
+    chain = _pieces(*_chain(x, start, end, count), firsts, lasts)
+    for p in chain:
+        if p["kind"] == "arc":
+            if not p["radius"] <= max_radius:
+                return None
+            if chord_error is not None and float(chord_error(np.array([p["radius"]]))[0]) > tol:
+                return None
+    deviation = max(deviation_both_ways(chain, verts, tol))
+    if not deviation <= tol:
+        return None
+    for p in chain:
+        p["deviation"] = deviation
+    return chain
+
+
+def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float = CORNER_ANGLE,
+                  max_radius: float = math.inf, chord_error: Callable | None = None) -> list[dict]:
+    """A weld of :func:`weld_polyline` with tangent-continuous joints wherever its
+    stretches between corners allow (see the module docstring).
+
+    Args:
+        pieces: the weld's pieces (with ``first``, ``last`` vertex indices), in order.
+        points: ``(M, 2)`` the polyline they weld.
+        tol: the largest distance, both ways, of a replaced stretch from its moves.
+        corner_angle: joints turning by more are corners, left as they are.
+        max_radius, chord_error: the limits of :func:`weld_polyline`.
+
+    Returns:
+        As many pieces, each with ``first``, ``last`` and ``deviation`` (its stretch's,
+        both ways); those of a stretch that could not be smoothed are the weld's own.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pieces) < 2:
+        return list(pieces)
+    turns = joint_turns(pieces)
+    cuts = [0] + [k + 1 for k in np.nonzero(turns > corner_angle)[0]] + [len(pieces)]
+    out = []
+    while cuts[1:]:
+        a, b = cuts[0], cuts[1]
+        inner = turns[a:b - 1]
+        smooth = None
+        if b - a >= 2 and (inner >= G1_JUMP).any():
+            smooth = _smooth_stretch(pieces[a:b], pts, tol, max_radius, chord_error)
+            if smooth is None and b - a >= 3:
+                # Keep the joint that turns most as it is and try the two sides.
+                cuts.insert(1, a + 1 + int(np.argmax(inner)))
+                continue
+        out.extend(smooth or pieces[a:b])
+        cuts.pop(0)
+    return out
