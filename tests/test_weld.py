@@ -500,3 +500,122 @@ def test_weld_gcode_counts_the_joints_left_kinked():
     raw = joint_turns(weld_polyline(pts, TOL - math.sqrt(2) * 0.5e-3))
     assert weld.kinks < 0.5 * ((raw >= G1_JUMP) & (raw <= CORNER_ANGLE)).sum()
     assert f"{report.kinks} joints neither G1 nor corners" in report.summary()
+
+
+def _vase(turns=3, per_turn=90, radius=10.0, layer=0.2, wobble=0.0):
+    """A spiral vase as slicers write it: one G1 per vertex, Z climbing with the length,
+    each turn after a ``;LAYER_CHANGE`` comment; absolute E."""
+    lines, e = ["G21", "G90", "M82", "G92 E0", "G1 Z0.2 F3000", "G0 X110.000 Y100.000"], 0.0
+    prev = np.array([110.0, 100.0, 0.2])
+    for turn in range(turns):
+        lines.append(";LAYER_CHANGE")
+        for k in range(1, per_turn + 1):
+            phi = 2 * np.pi * (turn + k / per_turn)
+            r = radius + wobble * math.sin(3 * phi)
+            p = np.array([100 + r * math.cos(phi), 100 + r * math.sin(phi), 0.2 + layer * (turn + k / per_turn)])
+            p = np.round(p, 3)
+            e += 0.05 * float(np.hypot(*(p - prev)[:2]))
+            lines.append(f"G1 X{p[0]:.3f} Y{p[1]:.3f} Z{p[2]:.3f} E{e:.5f}")
+            prev = p
+    return "\n".join(lines) + "\n"
+
+
+def test_spiral_vase_is_welded_into_helical_arcs_only_when_asked():
+    text = _vase()
+    flat = evolution.weld_gcode(text, tol=TOL)
+    assert all(w.kind == "kept" for w in flat.paths)            # every move climbs: no paths
+    report = evolution.weld_gcode(text, tol=TOL, helical=True)
+    assert len(report.paths) == 3 and all(w.kind != "kept" for w in report.paths)
+    assert report.moves_out <= 3 * 3 and report.arcs == report.moves_out
+    a, b = reference.read(text), reference.read(report.text)
+    assert b.e == pytest.approx(a.e, abs=1e-6) and np.allclose(b.position, a.position)
+    # Both ways in space (x, y and z): the helix is drawn where the moves were.
+    original = np.concatenate([_dense_polyline3(m.samples) for m in a.cutting])
+    written = np.concatenate([_dense_polyline3(m.samples) for m in b.cutting])
+    assert _gap(original, written) <= TOL + 0.004 and _gap(written, original) <= TOL + 0.004
+    assert all("Z" in line for line in report.text.splitlines() if line.startswith(("G2 ", "G3 ")))
+
+
+def _dense_polyline3(samples, step=0.004):
+    a, b = samples[:-1], samples[1:]
+    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step)).astype(int)
+    return np.concatenate([a[i] + np.linspace(0, 1, n[i] + 1)[:, None] * (b[i] - a[i]) for i in range(len(a))])
+
+
+def test_a_climbing_path_without_layer_comments_is_cut_every_turn():
+    text = _vase(wobble=0.4).replace(";LAYER_CHANGE\n", "")
+    program = evolution.io.read_gcode(text, helical=True)
+    assert len(program.paths) in (3, 4)
+    for path in program.paths:
+        d = np.diff(path.points.numpy(), axis=0)
+        heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        assert abs(heading[-1] - heading[0]) <= 2 * np.pi + 1e-9       # one turn at most
+    report = evolution.weld_gcode(text, tol=TOL, helical=True)
+    a, b = reference.read(text), reference.read(report.text)
+    original = np.concatenate([_dense_polyline3(m.samples) for m in a.cutting])
+    written = np.concatenate([_dense_polyline3(m.samples) for m in b.cutting])
+    assert _gap(original, written) <= TOL + 0.004 and _gap(written, original) <= TOL + 0.004
+    assert report.moves_out < 0.2 * report.moves_in
+
+
+def test_arcs_already_there_are_kept_or_refitted_by_request():
+    # The program has its arcs split badly: each of the first weld's arcs cut in three.
+    from experiments.cli_example import demo_print
+    text = demo_print(layers=1)
+    first = evolution.weld_gcode(text, tol=TOL)
+    cut = [None if w.pieces is None else
+           [part for p in w.pieces for part in (_thirds(p) if p["kind"] == "arc" else [p])]
+           for w in first.paths]
+    from evolution.io._gcode_write import write_gcode
+    arcs = write_gcode(None, cut, first.program, digits=3)
+    kept = evolution.weld_gcode(arcs, tol=TOL)
+    assert sum(1 for line in kept.text.splitlines() if line.startswith(("G2 ", "G3 "))) \
+        == sum(1 for line in arcs.splitlines() if line.startswith(("G2 ", "G3 ")))
+    again = evolution.weld_gcode(arcs, tol=TOL, refit_arcs=True)
+    assert again.program.paths and again.moves_out < 0.6 * again.moves_in
+    _check_program(arcs, again.text, TOL)
+
+
+def _thirds(piece):
+    from evolution.io._gcode_write import _split_piece
+    first, rest = _split_piece(piece, 1 / 3)
+    return [first, *_split_piece(rest, 0.5)]
+
+
+def _dialect(feature_line: str, relative_e: bool, relative_xy: bool, pts) -> str:
+    """One perimeter written as a slicer of that dialect would: its feature comment, E
+    mode (with a G92 E0 reset before the path in absolute E), XY mode."""
+    lines = ["G21", "G90", "M83" if relative_e else "M82", "G92 E0", "G1 Z0.3 F7200",
+             f"G0 X{pts[0][0]:.3f} Y{pts[0][1]:.3f}", feature_line]
+    if not relative_e:
+        lines.append("G92 E0")
+    if relative_xy:
+        lines.append("G91")
+    e, at = 0.0, np.round(pts[0], 3)
+    for k, b in enumerate(np.round(pts[1:], 3)):
+        de = 0.04 * float(np.hypot(*(b - at)))
+        e += de
+        xy = b - at if relative_xy else b
+        feed = " F1800" if k == 0 else ""
+        lines.append(f"G1 X{xy[0]:.3f} Y{xy[1]:.3f} E{de if relative_e else e:.5f}{feed}")
+        at = b
+    lines += ["G90", "G1 Z1.0"]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("feature_line, feature, relative_e, relative_xy", [
+    (";TYPE:External perimeter", "External perimeter", True, False),        # PrusaSlicer
+    (";TYPE:WALL-OUTER", "WALL-OUTER", False, False),                       # Cura
+    ("; FEATURE: Outer wall", "Outer wall", True, False),                   # Orca, Bambu Studio
+    ("; feature outer perimeter", "outer perimeter", False, False),         # Simplify3D
+    ("; Inset 0", "Inset 0", False, False),                                 # Anisoprint Aura
+    (";TYPE:WALL-OUTER", "WALL-OUTER", False, True),                        # G91 moves
+])
+def test_slicer_dialects_are_read_and_welded(feature_line, feature, relative_e, relative_xy):
+    pts = _csv("small_feature_lobe.csv")
+    text = _dialect(feature_line, relative_e, relative_xy, pts)
+    report = evolution.weld_gcode(text, tol=TOL)
+    (weld,) = report.paths
+    assert weld.feature == feature and weld.kind != "kept" and weld.moves_out < weld.moves_in / 2
+    _check_program(text, report.text, TOL)
+    assert feature_line in report.text.splitlines()

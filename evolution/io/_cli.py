@@ -82,6 +82,12 @@ def _parser(name: str, family_help: str) -> argparse.ArgumentParser:
                           "(Marlin: 1.0); their distance inside the arc comes off the tolerance")
     fit.add_argument("--min-arc-segments", type=int, default=None, metavar="N",
                      help="G-code: ... and at least N chords to a full circle (Marlin: 72)")
+    fit.add_argument("--helical", action="store_true",
+                     help="G-code: weld moves that climb in Z at one rate (spiral vase) into "
+                          "G2/G3 with Z")
+    fit.add_argument("--refit-arcs", action="store_true",
+                     help="G-code: flatten the G2/G3 already there and weld them again "
+                          "(default: kept as they are)")
     fit.add_argument("-v", "--verbose", action="store_true",
                      help="G-code: the summary per feature type (;TYPE:)")
     fit.add_argument("--plot", metavar="PNG", default=None, help="draw data, curves and corners")
@@ -215,7 +221,8 @@ def _weld_command(args, source: Path, name: str, fit: Callable, options: dict, t
         warnings.simplefilter("ignore")
         report = weld_gcode(source, tol=tol, fit=None if args.g0 else fit, fit_options=options,
                             max_radius=args.max_radius, mm_per_arc_segment=args.mm_per_arc_segment,
-                            min_arc_segments=args.min_arc_segments, workers=args.workers,
+                            min_arc_segments=args.min_arc_segments, helical=args.helical,
+                            refit_arcs=args.refit_arcs, workers=args.workers,
                             progress=not args.quiet)
     program = report.program
     if not program.paths:

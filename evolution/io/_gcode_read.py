@@ -56,6 +56,8 @@ class ToolPath:
         feature: what the slicer said it prints there (its last ``;TYPE:`` comment, or
             Orca's ``; FEATURE:``, Simplify3D's ``; feature``, Anisoprint's ``; Inset 0``),
             None if it said nothing.
+        rise: how far Z rises along the path (read with ``helical=True``: a spiral vase's
+            moves climb at one rate per XY length), 0 for a path at one height ``z``.
     """
 
     points: Tensor
@@ -69,6 +71,7 @@ class ToolPath:
     e_start: float | None = None
     units: str = "mm"
     feature: str | None = None
+    rise: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,7 +181,27 @@ def _parse(index: int, raw: str):
     return g_codes, words, digits
 
 
-def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
+def _arc_trail(start, end, i: float, j: float, ccw: bool, sagitta: float) -> tuple[list, float]:
+    """Points along a G2/G3 from ``start`` to ``end`` (centre at start + (I, J)), chords
+    within ``sagitta`` of it, the end included, and the arc's length (a firmware's
+    reading: equal ends are a full circle, the radius blends from start to end)."""
+    cx, cy = start[0] + i, start[1] + j
+    r0, r1 = math.hypot(start[0] - cx, start[1] - cy), math.hypot(end[0] - cx, end[1] - cy)
+    a0, a1 = math.atan2(start[1] - cy, start[0] - cx), math.atan2(end[1] - cy, end[0] - cx)
+    sense = 1.0 if ccw else -1.0
+    sweep = (sense * (a1 - a0)) % (2 * math.pi) or 2 * math.pi
+    count = max(2, math.ceil(sweep / math.sqrt(8 * sagitta / max(r0, r1, 1e-300))))
+    trail = []
+    for k in range(1, count + 1):
+        u = k / count
+        radius, angle = r0 + (r1 - r0) * u, a0 + sense * sweep * u
+        trail.append([cx + radius * math.cos(angle), cy + radius * math.sin(angle)])
+    trail[-1] = list(end[:2])
+    return trail, 0.5 * (r0 + r1) * sweep
+
+
+def read_gcode(source, *, min_points: int = 4, helical: bool = False,
+               refit_arcs: bool = False) -> GcodeProgram:
     """Read a G-code program and find its tool paths (see :class:`ToolPath`).
 
     A path is a maximal run of consecutive G1 lines that all move in XY at one Z and one
@@ -186,13 +209,19 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
     length (within :data:`RATE_TOLERANCE` relative, beyond what the printed digits
     resolve).  Travel (G0, or G1 without extrusion), changes of rate, feed or Z, and any
     other line (comments too: slicers' ``;TYPE:`` lines matter) end a path; G2/G3/G5 in
-    the input are kept verbatim.  Zero-length moves inside a run stay in it but add no
+    the input are kept verbatim (G2/G3 join the paths with ``refit_arcs``).  Zero-length moves inside a run stay in it but add no
     point.  A path of ``.gz`` name is read decompressed; bytes that are not UTF-8 are kept
     (as surrogate escapes, written back unchanged).
 
     Args:
         source: a path, or the program's text.
         min_points: shorter runs (counting their start) are not paths.
+        helical: moves that also climb in Z at one rate per XY length (within
+            :data:`RATE_TOLERANCE`, beyond what the printed digits resolve) make one path
+            too (its :attr:`ToolPath.rise`), as spiral-vase prints are written.
+        refit_arcs: G2/G3 moves (I J form, in XY at one height) join the paths as their
+            points (chords within half a printed unit), so that they are fitted again;
+            by default they are kept as they are and end a path.
 
     Returns:
         A :class:`GcodeProgram`.
@@ -214,6 +243,7 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
     e_digits = max([digits["E"] for _, _, digits in g_lines if "E" in digits], default=0)
     e_slack = 10.0 ** -e_digits                   # ΔE of two rounded E values
     xy_slack = math.sqrt(2) * 10.0 ** -xy_digits  # length between two rounded points
+    z_slack = 10.0 ** -xy_digits                  # ΔZ of two rounded heights
 
     pos, e = [0.0, 0.0, 0.0], 0.0
     relative = relative_e = False
@@ -231,7 +261,7 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
                 first_line=run["first"], last_line=run["last"], relative=run["relative"],
                 relative_e=run["relative_e"],
                 e_start=None if run["relative_e"] or not extruding else run["e0"],
-                units=run["units"], feature=run["feature"]))
+                units=run["units"], feature=run["feature"], rise=run["dz"]))
         run = None
 
     for i, item in enumerate(parsed):
@@ -276,24 +306,45 @@ def read_gcode(source, *, min_points: int = 4) -> GcodeProgram:
                for k, a in enumerate("XYZ")]
         new_e = (e + words.get("E", 0.0)) if relative_e else words.get("E", e)
         de, step = new_e - e, math.hypot(new[0] - pos[0], new[1] - pos[1])
+        trail = [new[:2]]
         # a G1 in XY at this height, nothing else on the line, cutting or extruding
+        dz = new[2] - pos[2]
         plain = motion == 1 and g_codes in ([], [1.0]) and set(words) <= _PATH_LETTERS \
-            and new[2] == pos[2]
+            and (dz == 0 or helical)
+        if refit_arcs and motion in (2, 3) and g_codes in ([], [motion]) and dz == 0 \
+                and set(words) <= _PATH_LETTERS | {"I", "J"} and ("I" in words or "J" in words):
+            trail, step = _arc_trail(pos, new, words.get("I", 0.0), words.get("J", 0.0), motion == 3,
+                                     0.5 * 10.0 ** -xy_digits)
+            plain = True
         cutting = plain and step > 0 and (de > 0 or not extruding)
-        same = run is not None and run["feed"] == feed
-        if plain and step == 0 and de == 0 and same:
+        same = run is not None and run["feed"] == feed and (
+            dz == 0 and run["dz"] == 0 or run["length"] > 0 and abs(dz - step * run["dz"] / run["length"])
+            <= RATE_TOLERANCE * step * abs(run["dz"]) / run["length"] + z_slack)
+        if plain and step == 0 and de == 0 and dz == 0 and same:
             run["last"] = i                                # a zero-length move: no point
         elif cutting and same and (not extruding or abs(de - step * run["de"] / run["length"])
                                    <= (RATE_TOLERANCE * step + xy_slack) * run["de"] / run["length"]
                                    + e_slack):
-            run["points"].append(new[:2])
+            run["points"].extend(trail)
             run["last"] = i
             run["de"] += de
+            run["dz"] += dz
             run["length"] += step
+            if run["dz"]:
+                # A climbing path is cut after one turn: above one another in XY, its
+                # turns could not be told apart when it is measured in the plane.
+                heading = math.atan2(new[1] - pos[1], new[0] - pos[0])
+                run["turn"] += (heading - run["heading"] + math.pi) % (2 * math.pi) - math.pi
+                run["heading"] = heading
+                if abs(run["turn"]) >= 2 * math.pi - 1e-9:
+                    pos, e = new, new_e
+                    close()
+                    continue
         else:
             close()
             if cutting:
-                run = dict(points=[pos[:2], new[:2]], z=pos[2], feed=feed, de=de, length=step,
+                run = dict(points=[pos[:2], *trail], z=pos[2], feed=feed, de=de, dz=dz, length=step,
+                           heading=math.atan2(new[1] - pos[1], new[0] - pos[0]), turn=0.0,
                            first=i, last=i, e0=e, relative=relative, relative_e=relative_e,
                            units=units, feature=feature)
         pos, e = new, new_e

@@ -227,19 +227,26 @@ class _Writer:
         return planned
 
     def write(self, planned, feed=None, extrusion: int | None = None, e_start: int | None = None,
-              relative_e: bool = False) -> list[str]:
+              relative_e: bool = False, rise: tuple[int, int] | None = None) -> list[str]:
         """The lines of the planned moves; ``extrusion`` (E units) spread by length, as
-        absolute E from ``e_start`` or relative ΔE."""
+        absolute E from ``e_start`` or relative ΔE; ``rise``, ``(z_start, Δz)`` in units,
+        spread by length as well (helical moves)."""
         total = sum(length for *_, length in planned) or 1.0
         out, done, cum, at = [], 0, 0.0, self.at
+        z_done = 0
         for k, (code, target, offsets, length) in enumerate(planned):
             words = [code]
+            cum += length
             for axis, (a, b) in zip("XYZ", zip(at, target)):
                 if axis != "Z" or a != b:
                     words.append(axis + _decimal(b - a if self.relative else b, self.digits, self.trim))
+            if rise is not None:
+                z_reach = rise[1] if k == len(planned) - 1 else int(round(rise[1] * cum / total))
+                z_value = z_reach - z_done if self.relative else rise[0] + z_reach
+                words.append("Z" + _decimal(z_value, self.digits, self.trim))
+                z_done = z_reach
             words += [key + _decimal(value, self.digits, self.trim) for key, value in offsets.items()]
             if extrusion is not None:
-                cum += length
                 reach = extrusion if k == len(planned) - 1 else int(round(extrusion * cum / total))
                 value = reach - done if relative_e else e_start + reach
                 words.append("E" + _decimal(value, self.e_digits, self.trim))
@@ -359,12 +366,16 @@ def _rewrite(paths_pieces, program: GcodeProgram, split_tol, digits) -> list[str
         scale_e = 10 ** e_digits
         extrusion = None if path.extrusion is None else int(round(path.extrusion * scale_e))
         e_start = None if path.e_start is None else int(round(path.e_start * scale_e))
+        rise = None if not path.rise else (int(round(path.z * writer.scale)),
+                                           int(round((path.z + path.rise) * writer.scale))
+                                           - int(round(path.z * writer.scale)))
         planned = writer.plan(moves)
         if not planned:                      # all within a printed unit of the start
             continue
         out.extend(kept(cursor, path.first_line))
         out.extend(line + program.newline
-                   for line in writer.write(planned, path.feed, extrusion, e_start, path.relative_e))
+                   for line in writer.write(planned, path.feed, extrusion, e_start, path.relative_e,
+                                            rise))
         cursor = path.last_line + 1
     out.extend(kept(cursor, len(program.lines)))
     return out

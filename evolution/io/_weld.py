@@ -39,7 +39,7 @@ from ..fitting._runs import CORNER_ANGLE
 from ..fitting._smooth import G1_JUMP, joint_turns, smooth_joints
 from ..fitting._weld import deviation_both_ways, sample_pieces, weld_polyline
 from ._gcode_read import GcodeProgram, _read, read_gcode
-from ._gcode_write import write_gcode
+from ._gcode_write import _split_piece, _started_at, write_gcode
 from ._many import fit_many
 
 __all__ = ["MAX_RADIUS", "PathWeld", "WeldReport", "weld_gcode"]
@@ -224,48 +224,26 @@ def _sense(piece: dict) -> float:
     return 1.0 if float(np.asarray(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
 
 
-def _split(piece: dict, point: np.ndarray) -> tuple[dict, dict]:
-    """The piece cut in two at its point nearest ``point`` (2,); a part may be empty."""
-    start, end = piece["start"], piece["end"]
-    if piece["kind"] == "line":
-        chord = end - start
-        u = float(np.clip((point - start) @ chord / max(chord @ chord, 1e-300), 0.0, 1.0))
-        cut = start + u * chord
-        return dict(piece, end=cut), dict(piece, start=cut)
-    centre, radius, sweep, sense = piece["centre"], float(piece["radius"]), float(piece["sweep"]), \
-        _sense(piece)
-    a0 = _angle(start - centre)
-    theta = (sense * (_angle(point - centre) - a0)) % (2 * math.pi)
-    if theta > sweep:                                  # beyond the arc: its nearer end
-        theta = sweep if theta - sweep < 2 * math.pi - theta else 0.0
-    cut = centre + radius * np.array([math.cos(a0 + sense * theta), math.sin(a0 + sense * theta)])
-    return dict(piece, end=cut, sweep=theta), dict(piece, start=cut, sweep=sweep - theta)
-
-
 def _length(piece: dict) -> float:
     if piece["kind"] == "line":
         return float(np.hypot(*(piece["end"] - piece["start"])))
     return float(piece["radius"]) * float(piece["sweep"])
 
 
-def _distance(piece: dict, point: np.ndarray) -> float:
-    first, _ = _split(piece, point)
-    return float(np.hypot(*(first["end"] - point)))
-
-
 def _rotated(pieces: list[dict], start: np.ndarray, tiny: float) -> list[dict]:
-    """A closed chain reordered to begin and end at its point nearest ``start``: the piece
-    there is cut in two, and parts shorter than ``tiny`` are dropped.  A piece that would
-    then close on itself (one circle) is written as two halves, since a G2/G3 whose end is
-    its start is a full circle to some firmware and nothing to others."""
-    k = min(range(len(pieces)), key=lambda i: _distance(pieces[i], start))
-    before, after = _split(pieces[k], start)
-    chain = [p for p in [after] + pieces[k + 1:] + pieces[:k] + [before] if _length(p) > tiny]
+    """A closed chain reordered to begin and end at its point nearest ``start``
+    (:func:`~._gcode_write._started_at`: the piece there is cut in two), parts shorter than
+    ``tiny`` dropped.  A piece that would then close on itself (one circle) is written as
+    two halves: a G2/G3 whose end is its start is a full circle to some firmware and
+    nothing to others."""
+    size = max(float(np.ptp(np.array([p["start"] for p in pieces]), axis=0).max()), tiny)
     out = []
-    for piece in chain:
+    for piece in _started_at(pieces, start, size):
+        if _length(piece) <= tiny:
+            continue
         if piece["kind"] == "arc" and float(piece["sweep"]) > math.pi and \
                 np.hypot(*(piece["end"] - piece["start"])) <= tiny:
-            out.extend(_split(piece, _midpoint(piece)))
+            out.extend(_split_piece(piece, 0.5))
         else:
             out.append(piece)
     return out
@@ -306,7 +284,8 @@ def _admissible(pieces, vertices, tol, max_radius, chord_error, box) -> tuple[bo
 def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None = None,
                fit_options: dict | None = None, max_radius: float = MAX_RADIUS,
                mm_per_arc_segment: float | None = None, min_arc_segments: int | None = None,
-               digits: int | None = None, workers: int | None = None,
+               digits: int | None = None, helical: bool = False, refit_arcs: bool = False,
+               workers: int | None = None,
                progress: bool = False) -> WeldReport:
     """Weld a G-code program's tool paths into arcs and lines within ``tol``.
 
@@ -324,6 +303,12 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             72); the chords' distance inside each arc comes off the tolerance.  None: the
             firmware is taken to draw arcs exactly.
         digits: decimals of written coordinates; default the program's own (at least 3).
+        helical: weld moves that climb in Z at one rate as well (spiral vase), into G2/G3
+            with Z (:func:`~._gcode_read.read_gcode`; a path is cut after each turn).
+            The tolerance is held in XY; Z is spread over the written moves by length, as
+            the original moves spread it.
+        refit_arcs: G2/G3 already in the program are flattened into the paths and welded
+            again (by default they are kept as they are).
         workers: processes for the G1 fits (:func:`~._many.fit_many`).
         progress: a progress bar on stderr for the G1 fits.
 
@@ -340,7 +325,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     else:
         text = _read(source) if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
                                                             and Path(source).is_file()) else source
-        program = read_gcode(text, min_points=3)
+        program = read_gcode(text, min_points=3, helical=helical, refit_arcs=refit_arcs)
         bytes_in = len(text.encode("utf-8", "surrogateescape"))
     digits = max(3, program.xy_digits) if digits is None else int(digits)
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
@@ -352,8 +337,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     vertices = [p.points.numpy() for p in program.paths]
     welds: list[PathWeld] = []
     g0 = []
-    for pts in vertices:
-        moves = len(pts) - 1
+    for path, pts in zip(program.paths, vertices):
+        moves = path.last_line - path.first_line + 1          # lines replaced
         if moves < 2:
             g0.append(None)
             continue
@@ -382,7 +367,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                 (fitted_closed if closed else fitted)[i] = result
     chosen = []
     for index, (path, pts) in enumerate(zip(program.paths, vertices)):
-        moves = len(pts) - 1
+        moves = path.last_line - path.first_line + 1
         box = boxes[path.z]
         weld = PathWeld(index, path.feature, "kept", "", moves, moves, 0, 0.0)
         candidates, failures = [], []
