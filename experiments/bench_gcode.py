@@ -16,6 +16,8 @@ library's), layer by layer:
   hold the vertices only (``weld_polyline(both_ways=False)``: the lower reference for
   such welders) and those that hold the moves both ways (what is written where a G1 fit
   does not do better), bytes in and out, the largest deviation, time;
+- the joints of the written runs (from the reader's tangents): G1 (a jump below 1e-3
+  rad), corners (above 40°), and kinks (neither);
 - a table per feature type (``;TYPE:``) and a figure of the ten worst paths.
 
 Distances are measured between samples ``tol / 10`` apart on both sides (a k-d tree),
@@ -34,7 +36,7 @@ import torch
 from scipy.spatial import cKDTree
 
 import arcsplines
-from evolution.fitting import weld_polyline
+from evolution.fitting import CORNER_ANGLE, G1_JUMP, weld_polyline
 from evolution.io import read_gcode, weld_gcode
 from evolution.io._gcode_read import _read
 
@@ -133,8 +135,14 @@ def check(before: str, after: str, tol: float) -> dict:
             bad_written += d > tol
             worst = max(worst, d)
     worst_paths.sort(reverse=True)
+    # Joints of the written runs, from the tangents this bench's reader gives each move.
+    turns = [math.acos(min(1.0, float(m.t1 @ n.t0))) for run in _cutting_runs(written)
+             for m, n in zip(run[:-1], run[1:])]
+    turns = np.array(turns)
     return dict(paths=paths, within=paths - bad_paths, written_runs_off=bad_written,
-                worst=worst, worst_paths=worst_paths[:10])
+                worst=worst, worst_paths=worst_paths[:10], joints=len(turns),
+                g1_joints=int((turns < G1_JUMP).sum()), corner_joints=int((turns > CORNER_ANGLE).sum()),
+                kinks=int(((turns >= G1_JUMP) & (turns <= CORNER_ANGLE)).sum()))
 
 
 def _cutting_runs(reading):
@@ -180,6 +188,8 @@ def bench_print(name: str, text: str, g0_only: bool, workers: int | None) -> dic
     return {
         "paths": len(program.paths), "runs": measured["paths"], "within_tol": measured["within"],
         "written_runs_off": measured["written_runs_off"],
+        "joints": measured["joints"], "g1_joints": measured["g1_joints"],
+        "corner_joints": measured["corner_joints"], "kinks": measured["kinks"],
         "g1": report.counts()["g1"], "g0": report.counts()["g0"], "kept": report.counts()["kept"],
         "moves_in": report.moves_in, "moves_out": report.moves_out, "arcs": report.arcs,
         "greedy_g0": greedy, "optimal_g0_vertices": optimal, "optimal_g0_both_ways": both,
@@ -239,6 +249,7 @@ def main(argv=None) -> dict:
               f"{r['moves_in']} -> {r['moves_out']} ({r['arcs']} arcs)  greedy {r['greedy_g0']}  "
               f"optimal G0 {r['optimal_g0_vertices']} / {r['optimal_g0_both_ways']}  bytes "
               f"{r['bytes_out'] / r['bytes_in']:.2f}x  deviation {r['max_deviation']:.4f}  "
+              f"joints {r['joints']}: G1 {r['g1_joints']} corners {r['corner_joints']} kinks {r['kinks']}  "
               f"{r['seconds']:.1f} s")
         for feature, f in sorted(r["by_feature"].items(), key=lambda kv: -kv[1]["moves_in"]):
             print(f"    {feature:26s} paths {f['paths']:5d}  moves {f['moves_in']} -> {f['moves_out']} "
