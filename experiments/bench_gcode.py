@@ -136,7 +136,7 @@ def check(before: str, after: str, tol: float) -> dict:
             worst = max(worst, d)
     worst_paths.sort(reverse=True)
     # Joints of the written runs, from the tangents this bench's reader gives each move.
-    turns = [math.acos(min(1.0, float(m.t1 @ n.t0))) for run in _cutting_runs(written)
+    turns = [math.acos(min(1.0, float(m.end_tangent @ n.start_tangent))) for run in _cutting_runs(written)
              for m, n in zip(run[:-1], run[1:])]
     turns = np.array(turns)
     return dict(paths=paths, within=paths - bad_paths, written_runs_off=bad_written,

@@ -178,6 +178,7 @@ def _checked(results, point_sets, closed, tol):
     curve)``; a note says where and why the fit was not drawn."""
     import numpy as np
 
+    from ..fitting._smooth import smooth_joints
     from ..fitting._weld import deviation_both_ways, weld_polyline
     from ._weld import _numpy_pieces
 
@@ -202,10 +203,11 @@ def _checked(results, point_sets, closed, tol):
             notes.append("")
         else:
             why = "missed tol" if not result.converged else "strays from the points"
-            welded = weld_polyline(vertices, tol)
+            welded = smooth_joints(weld_polyline(vertices, tol), vertices, tol)
             drawn.append([{k: torch.as_tensor(v) if isinstance(v, np.ndarray) else v for k, v in p.items()}
                           for p in welded])
-            notes.append(f"welded G0 ({len(welded)} arcs and lines): the G1 fit {why}")
+            notes.append(f"welded through its points ({len(welded)} arcs and lines, joints G1 where "
+                         f"it does not turn and tol allows): the G1 fit {why}")
     return drawn, notes
 
 

@@ -134,7 +134,8 @@ class WeldReport:
         kept = Counter(p.reason for p in self.paths if p.kind == "kept")
         rate = self.moves_in / self.seconds if self.seconds > 0 else math.inf
         lines = [
-            f"{len(self.paths)} paths: {kinds['g1']} welded G1, {kinds['g0']} welded G0 arcs and lines, "
+            f"{len(self.paths)} paths: {kinds['g1']} fitted G1, {kinds['g0']} welded through their vertices "
+            f"(joints G1 where the path does not turn and the tolerance allows), "
             f"{kinds['kept']} kept" + (f" ({', '.join(f'{n} {why}' for why, n in kept.most_common())})"
                                        if kept else ""),
             f"moves {self.moves_in} -> {self.moves_out} ({self.arcs} arcs, {self.kinks} joints neither "
