@@ -135,10 +135,14 @@ def check(before: str, after: str, tol: float) -> dict:
             bad_written += d > tol
             worst = max(worst, d)
     worst_paths.sort(reverse=True)
-    # Joints of the written runs, from the tangents this bench's reader gives each move.
-    turns = [math.acos(min(1.0, float(m.end_tangent @ n.start_tangent))) for run in _cutting_runs(written)
-             for m, n in zip(run[:-1], run[1:])]
-    turns = np.array(turns)
+    # Joints of the written runs, from the tangents this bench's reader gives each move;
+    # only between moves of one feed and one extrusion per length (elsewhere the slicer
+    # changed what it prints, and the path ends there).
+    def rate(m):
+        return m.de / max(float(np.linalg.norm(np.diff(m.samples[:, :2], axis=0), axis=1).sum()), 1e-300)
+    turns = np.array([math.acos(min(1.0, float(m.end_tangent @ n.start_tangent)))
+                      for run in _cutting_runs(written) for m, n in zip(run[:-1], run[1:])
+                      if m.feed == n.feed and abs(rate(m) - rate(n)) <= 0.05 * rate(m)])
     return dict(paths=paths, within=paths - bad_paths, written_runs_off=bad_written,
                 worst=worst, worst_paths=worst_paths[:10], joints=len(turns),
                 g1_joints=int((turns < G1_JUMP).sum()), corner_joints=int((turns > CORNER_ANGLE).sum()),
