@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ._runs import CORNER_ANGLE
-from ._weld import _edge_samples, deviation_both_ways
+from ._weld import _edge_samples, deviation_both_ways, limit_broken
 
 __all__ = ["G1_JUMP", "joint_turns", "smooth_joints"]
 
@@ -160,12 +160,9 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
     firsts = [p["first"] for p in pieces]
     lasts = [p["last"] for p in pieces]
     verts = pts[firsts[0]:lasts[-1] + 1]
-    samples = _edge_samples(verts, 2.0 * tol)
+    samples, move = _edge_samples(verts, 2.0 * tol, edges=True)
     # Each sample belongs to the piece whose vertex range holds its move.
-    steps = np.maximum(1, np.ceil(np.hypot(*np.diff(verts, axis=0).T) / (2.0 * tol))).astype(int)
-    move = np.repeat(np.arange(len(verts) - 1), steps + 1) + firsts[0]
-    owner = np.searchsorted(np.asarray(lasts), move, side="right")
-    owner = np.minimum(owner, count - 1)
+    owner = np.minimum(np.searchsorted(np.asarray(lasts), move + firsts[0], side="right"), count - 1)
     start, end = verts[0], verts[-1]
     t0 = _tangents(pieces[0])[0]
     x = np.concatenate([[math.atan2(t0[1], t0[0])],
@@ -199,12 +196,8 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
     if not np.isfinite(x).all():
         return None
     chain = _pieces(*_chain(x, start, end, count), firsts, lasts)
-    for p in chain:
-        if p["kind"] == "arc":
-            if not p["radius"] <= max_radius:
-                return None
-            if chord_error is not None and float(chord_error(np.array([p["radius"]]))[0]) > tol:
-                return None
+    if limit_broken(chain, tol, max_radius, chord_error):
+        return None
     deviation = max(deviation_both_ways(chain, verts, tol))
     if not deviation <= tol:
         return None

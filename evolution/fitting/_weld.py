@@ -42,7 +42,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-__all__ = ["deviation_both_ways", "sample_pieces", "weld_polyline"]
+__all__ = ["deviation_both_ways", "limit_broken", "sample_pieces", "weld_polyline"]
 
 #: Arcs within this angle of a semicircle are not tried (their circles are centred on the
 #: chord, where the family's parameter λ runs off to infinity); two pieces make them.
@@ -401,14 +401,29 @@ def sample_pieces(pieces: Sequence[dict], step: float) -> tuple[np.ndarray, floa
     return np.concatenate(out), sagitta
 
 
-def _edge_samples(verts: np.ndarray, step: float) -> np.ndarray:
-    """Points ``(S, 2)`` along the polyline's edges, ends included, at most ``step`` apart."""
+def _edge_samples(verts: np.ndarray, step: float, edges: bool = False):
+    """Points ``(S, 2)`` along the polyline's edges, ends included, at most ``step`` apart;
+    with ``edges``, also the index ``(S,)`` of the edge each lies on."""
     a, b = verts[:-1], verts[1:]
     counts = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / step)).astype(np.int64)
     which = np.repeat(np.arange(len(a)), counts + 1)
     u = (np.arange(which.shape[0]) - np.repeat(np.cumsum(counts + 1) - (counts + 1), counts + 1)) \
         / np.repeat(counts, counts + 1)
-    return a[which] + u[:, None] * (b[which] - a[which])
+    samples = a[which] + u[:, None] * (b[which] - a[which])
+    return (samples, which) if edges else samples
+
+
+def limit_broken(pieces: Sequence[dict], tol: float, max_radius: float = math.inf,
+                 chord_error: Callable | None = None) -> str:
+    """Which firmware limit an arc among ``pieces`` breaks (``"radius beyond max_radius"``,
+    ``"firmware chords too coarse"``: its chords cut farther inside than ``tol``), or ""."""
+    for p in pieces:
+        if p["kind"] == "arc":
+            if not float(p["radius"]) <= max_radius:
+                return "radius beyond max_radius"
+            if chord_error is not None and float(chord_error(np.array([float(p["radius"])]))[0]) > tol:
+                return "firmware chords too coarse"
+    return ""
 
 
 def _np(value) -> np.ndarray:

@@ -41,10 +41,10 @@ class ToolPath:
 
     Attributes:
         points: ``(M, 2)`` float64, the XY position before the first move, then the end
-            of every move (zero-length moves skipped), in file units.  These are the
-            polyline's vertices: fit ``evolution.densify(points, spacing)``, so that the
+            of every move (zero-length moves skipped; a G2/G3 read with ``refit_arcs``
+            gives its chords' ends), in file units.  These are the polyline's vertices: fit ``evolution.densify(points, spacing)``, so that the
             curve is held to every point of each move (as the command line does).
-        z: the height of the whole path.
+        z: the height of the whole path (where it starts, for a climbing one).
         feed: the feed rate in force (F, file units per minute), or None if none was set.
         extrusion: total ΔE of the path, or None for a program without E words.
         first_line, last_line: indices into :attr:`GcodeProgram.lines` of its first and
@@ -209,9 +209,10 @@ def read_gcode(source, *, min_points: int = 4, helical: bool = False,
     length (within :data:`RATE_TOLERANCE` relative, beyond what the printed digits
     resolve).  Travel (G0, or G1 without extrusion), changes of rate, feed or Z, and any
     other line (comments too: slicers' ``;TYPE:`` lines matter) end a path; G2/G3/G5 in
-    the input are kept verbatim (G2/G3 join the paths with ``refit_arcs``).  Zero-length moves inside a run stay in it but add no
-    point.  A path of ``.gz`` name is read decompressed; bytes that are not UTF-8 are kept
-    (as surrogate escapes, written back unchanged).
+    the input are kept verbatim (G2/G3 join the paths with ``refit_arcs``).  Zero-length
+    moves inside a run stay in it but add no point.  A path of ``.gz`` name is read
+    decompressed; bytes that are not UTF-8 are kept (as surrogate escapes, written back
+    unchanged).
 
     Args:
         source: a path, or the program's text.

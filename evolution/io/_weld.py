@@ -37,7 +37,7 @@ import torch
 from ..engine._data import densify
 from ..fitting._runs import CORNER_ANGLE
 from ..fitting._smooth import G1_JUMP, joint_turns, smooth_joints
-from ..fitting._weld import deviation_both_ways, sample_pieces, weld_polyline
+from ..fitting._weld import deviation_both_ways, limit_broken, sample_pieces, weld_polyline
 from ._gcode_read import GcodeProgram, _read, read_gcode
 from ._gcode_write import _split_piece, _started_at, write_gcode
 from ._many import fit_many
@@ -260,14 +260,11 @@ def _midpoint(piece: dict) -> np.ndarray:
 
 def _admissible(pieces, vertices, tol, max_radius, chord_error, box) -> tuple[bool, float, str]:
     """Whether pieces may replace the moves through ``vertices``: ``(ok, deviation, why)``."""
-    for p in pieces:
-        if p["kind"] not in ("line", "arc") or np.asarray(p["start"]).shape != (2,):
-            return False, math.inf, "not planar arcs and lines"
-        if p["kind"] == "arc":
-            if not float(p["radius"]) <= max_radius:
-                return False, math.inf, "radius beyond max_radius"
-            if chord_error is not None and float(chord_error(np.array([p["radius"]]))[0]) > tol:
-                return False, math.inf, "firmware chords too coarse"
+    if any(p["kind"] not in ("line", "arc") or np.asarray(p["start"]).shape != (2,) for p in pieces):
+        return False, math.inf, "not planar arcs and lines"
+    broken = limit_broken(pieces, tol, max_radius, chord_error)
+    if broken:
+        return False, math.inf, broken
     if all("deviation" in p for p in pieces):
         # Measured piece by piece against its own stretch when it was welded.
         deviation = max(p["deviation"] for p in pieces)
