@@ -634,3 +634,25 @@ SLICER_SHAPES: dict[str, Shape] = {
                       "rounded rectangle 60×30 mm, r=5 mm, slicer, closed"),
     ]
 }
+
+
+def slicer_arc_chain(points: int = 40, seed: int = 0, tol: float = TOL / 2,
+                     radii: tuple[float, float] = (0.5, 20.0)) -> torch.Tensor:
+    """A sparse planar tool path as slicers write them (issue 25's batch case): a G1
+    chain of arcs of random radius in ``radii`` (log-uniform, mm), random sense and
+    sweep (30°–150°), discretised by :func:`slicer_polyline_of` with chords of sagitta
+    ``tol``, cut to ``points`` points ``(points, 2)``.  Deterministic in ``seed``."""
+    rng = np.random.default_rng(seed)
+    pieces, start, heading = [], np.zeros(2), rng.uniform(0, 2 * math.pi)
+    count = 1
+    while count < points:
+        radius = math.exp(rng.uniform(math.log(radii[0]), math.log(radii[1])))
+        sense = rng.choice((-1.0, 1.0))
+        sweep = sense * math.radians(rng.uniform(30.0, 150.0))
+        normal = np.array([-math.sin(heading), math.cos(heading)])
+        centre = start + sense * radius * normal
+        piece = arc(tuple(start), tuple(centre), sweep)
+        pieces.append(piece)
+        start, heading = piece_end(piece), heading + sweep
+        count = len(slicer_polyline_of(pieces, tol))
+    return slicer_polyline_of(pieces, tol)[:points].clone()

@@ -186,6 +186,47 @@ def test_the_fewest_pieces_match_an_exhaustive_search():
         assert len(weld_polyline(pts, TOL, both_ways=False)) == best
 
 
+def _fewest_over_every_run(pts, tol):
+    """Reference for the galloping search: every run i..j tested (the batched test of
+    one start and all its ends, then its piece measured both ways against its stretch by
+    ``deviation_both_ways``), then the dynamic program over all that fit."""
+    from evolution.fitting._weld import _ON_MOVES, _piece, _runs_from
+    m = len(pts)
+    fractions = np.array((0.0,) + _ON_MOVES)
+    dense = (pts[:-1, None] + fractions[None, :, None] * (pts[1:] - pts[:-1])[:, None]).reshape(-1, 2)[1:]
+    owner = np.repeat(np.arange(m - 1), len(fractions))[1:]
+    vertex = np.tile(fractions == 0, m - 1)[1:]
+    best = [0] + [m] * (m - 1)
+    for i in range(m - 1):
+        ends = np.arange(i + 1, m)
+        ok, lam, side = (v[0] for v in _runs_from(pts, dense, owner, vertex, np.array([i]), ends[None],
+                                                  tol, math.inf, None))
+        for j, fits, lam_j, side_j in zip(ends, ok, lam, side):
+            piece = _piece(pts[i], pts[j], float(lam_j), float(side_j), i, j)
+            if j == i + 1 or (fits and max(deviation_both_ways([piece], pts[i:j + 1], tol)) <= tol):
+                best[j] = min(best[j], best[i] + 1)
+    return best[-1]
+
+
+@pytest.mark.parametrize("name", ["small_feature_lobe.csv", "many_corners.csv", "semicircles"])
+def test_the_galloping_run_search_finds_the_fewest_runs(name):
+    # Runs ending within a degree of a semicircle do not fit while longer ones do (the
+    # circles through their ends are centred on the chord): the search takes nearer ends
+    # to fit where the farthest does, and must still find the fewest.
+    if name == "semicircles":
+        # Three quarters of a circle, then a half circle the other way.
+        phi = np.linspace(0, 1.5 * np.pi, 28)
+        first = 3 * np.stack([np.cos(phi), np.sin(phi)], 1)
+        psi = np.linspace(0, np.pi, 19)[1:]
+        second = first[-1] + 2 * np.stack([1 - np.cos(psi), -np.sin(psi)], 1) @ np.array([[0, 1], [-1, 0]])
+        pts = np.concatenate([first, second])
+    else:
+        pts = _csv(name)[:, :2]
+    pieces = weld_polyline(pts, TOL)
+    assert all(p["deviation"] <= TOL for p in pieces)
+    assert len(pieces) <= _fewest_over_every_run(pts, TOL)
+
+
 def test_radius_and_firmware_limits():
     phi = np.linspace(0, 0.02, 12)
     big = np.stack([2000 * np.sin(phi), 2000 * (1 - np.cos(phi))], 1)      # radius 2 m, 40 mm

@@ -28,9 +28,17 @@ in the family (the major ones centred on the data's side); within 1° of a semic
 parameter runs off to infinity, and such arcs are made of two pieces.  Radius and
 firmware limits are kept (``max_radius``: an arc that would be flatter is a line or
 nothing; ``chord_error(radius)``: how far a firmware's chords of the arc cut inside it,
-taken from the tolerance).  Every piece chosen is then measured both ways against the
-polyline (:func:`deviation_both_ways`); a run whose piece misses is excluded and the
-segmentation found again, so what this returns is checked, not assumed.
+taken from the tolerance).
+
+The search does not test every run: for each start vertex it finds the farthest end one
+piece holds by galloping (2, 4, 8, ... moves) and bisection, all start vertices in one
+batch, so the work grows with the runs' length times its logarithm rather than its
+square; the runs to nearer ends are taken to fit as well, which holds but where a run
+ends within a degree of a semicircle, and every run the dynamic program chooses short
+of its start's farthest end is tested (one that fails is excluded and the program run
+again).  Every piece chosen is then measured both ways against the polyline
+(:func:`deviation_both_ways`); a run whose piece misses is excluded likewise, so what
+this returns is checked, not assumed.
 """
 
 from __future__ import annotations
@@ -48,9 +56,8 @@ __all__ = ["deviation_both_ways", "limit_broken", "sample_pieces", "weld_polylin
 #: chord, where the family's parameter λ runs off to infinity); two pieces make them.
 _SEMICIRCLE_GAP = math.radians(2.0)
 
-#: Runs are first sought this many vertices ahead, then twice as far while the farthest
-#: run found ends near the end of the window.
-_WINDOW = 32
+#: Array elements (start vertices × ends × points) one batched run search holds.
+_CHUNK = 1 << 20
 
 #: Fractions of each move at which its points are held as well as its ends.
 _ON_MOVES = (0.25, 0.5, 0.75)
@@ -125,29 +132,40 @@ def _feasible(x: np.ndarray, y: np.ndarray, h: np.ndarray, valid: np.ndarray, to
 
 
 def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex: np.ndarray,
-               i: int, start: int, stop: int, tol: float, max_radius: float, chord_error):
-    """The runs ``i..j`` (``j`` in ``start..stop``) that one piece holds: ``(ends (J,),
-    lam (J,), side (J,))`` of the feasible ones, λ in each run's chord frame and the side
-    of the chord its points are on."""
-    js = np.arange(start, stop + 1)
-    a = points[i]
+               rows: np.ndarray, ends: np.ndarray, tol: float, max_radius: float, chord_error):
+    """Whether one piece holds the runs ``rows[r]..ends[r, c]``, for many start vertices
+    ``rows (I,)`` and ends ``ends (I, J)`` (each beyond its start) at once: ``(ok (I, J),
+    lam (I, J), side (I, J))``, λ in each run's chord frame and the side of the chord its
+    points are on."""
+    moves = len(points) - 1
+    per_move = (len(owner) + 1) // moves                          # points held per move
+    js = ends
+    shape = js.shape
+    a = points[rows][:, None, :]
+    a = points[rows][:, None, :]
     b = points[js]
     chord = b - a
-    length = np.hypot(chord[:, 0], chord[:, 1])
+    length = np.hypot(chord[..., 0], chord[..., 1])
     h = 0.5 * length
-    ex = chord / np.maximum(length, 1e-300)[:, None]
-    ey = np.stack([-ex[:, 1], ex[:, 0]], 1)
+    ex = chord / np.maximum(length, 1e-300)[..., None]
+    ey = np.stack([-ex[..., 1], ex[..., 0]], -1)
     mid = 0.5 * (a + b)
-    # The points of runs i..j: vertices i+1..j-1 and the move points of moves i..j-1.
-    first, last = owner.searchsorted(i), owner.searchsorted(stop)   # dense points on moves i..stop-1
-    rel = dense[first:last][None, :, :] - mid[:, None, :]
-    x = (rel * ex[:, None, :]).sum(2)
-    y = (rel * ey[:, None, :]).sum(2)
-    valid = owner[first:last][None, :] < js[:, None]
-    # λ = tan(θ/2) / (2h) for the minor arc of sweep θ: up to 1° short of a semicircle
-    # either way (the same circles, centred on the data's side, are the major arcs).
+    # The points of runs i..j: vertices i+1..j-1 and the move points of moves i..j-1
+    # (dense index k·per_move − 1 starts move k, the first one's start vertex not held).
+    first = np.maximum(rows * per_move - 1, 0)
+    longest = int((js - rows[:, None]).max())
+    take = first[:, None] + np.arange(longest * per_move)[None, :]  # (I, K)
+    inside = take < len(owner)
+    take = np.minimum(take, len(owner) - 1)
+    rel = dense[take][:, None, :, :] - mid[:, :, None, :]            # (I, J, K, 2)
+    x = (rel * ex[:, :, None, :]).sum(-1)
+    y = (rel * ey[:, :, None, :]).sum(-1)
+    valid = (inside[:, None, :] & (owner[take][:, None, :] < js[:, :, None]))
+    flat = lambda v: v.reshape((-1,) + v.shape[2:])               # noqa: E731
+    x, y, valid, h, held = flat(x), flat(y), flat(valid), flat(h), flat(np.broadcast_to(
+        vertex[take][:, None, :], valid.shape))
     lam_max = np.tan(0.5 * (math.pi - _SEMICIRCLE_GAP)) / np.maximum(2 * h, 1e-300)
-    lam, ok = _feasible(x, y, h, valid, tol, lam_max, vertex[first:last][None, :])
+    lam, ok = _feasible(x, y, h, valid, tol, lam_max, held)
     # A line where one fits (λ = 0 is in the feasible set exactly then).
     line_ok = ~(valid & (np.abs(y) > tol)).any(1)
     lam = np.where(line_ok, 0.0, lam)
@@ -158,12 +176,12 @@ def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex:
     sweep = _sweep(h, lam, side)
     radius = np.sqrt(h * h + 0.25 / np.maximum(lam * lam, 1e-300))
     scale = np.where(lam == 0, 1.0, radius)[:, None]
-    span = np.where(lam == 0, 2 * h, sweep)[:, None] * scale
+    extent = np.where(lam == 0, 2 * h, sweep)[:, None] * scale
     along = np.where(valid, u * scale, np.nan)
-    steps = np.diff(np.concatenate([np.zeros((len(js), 1)), along, span], 1), axis=1)
+    steps = np.diff(np.concatenate([np.zeros((len(h), 1)), along, extent], 1), axis=1)
     ok &= np.nanmin(steps, axis=1, initial=np.inf) >= -2 * tol
-    ok &= ~((along < -tol) | (along > span + tol)).any(1)
-    ok &= length > 0
+    ok &= ~((along < -tol) | (along > extent + tol)).any(1)
+    ok &= flat(length) > 0
     # Radius limits: an arc flatter than max_radius is not written (the line did not fit).
     ok &= (lam == 0) | ((radius <= max_radius) & (np.abs(lam) * h >= 1e-12))
     if chord_error is not None:
@@ -173,7 +191,7 @@ def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex:
             ce = np.asarray(chord_error(cr), dtype=np.float64)
             worst = _max_gap(x, y, h, lam, valid)
             ok &= ~arc | (worst + ce <= tol)
-    return js[ok], lam[ok], side[ok]
+    return ok.reshape(shape), lam.reshape(shape), side.reshape(shape)
 
 
 def _sweep(h: np.ndarray, lam: np.ndarray, side: np.ndarray) -> np.ndarray:
@@ -278,51 +296,77 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
     vertex = np.tile(fractions == 0, m - 1)
     # A move's own start vertex is its run's end a, not a point it must hold.
     dense, owner, vertex = dense[1:], owner[1:], vertex[1:]
-    # The runs from each vertex, found once (λ of each); later rounds drop excluded ones.
-    runs = []
-    for i in range(m - 1):
-        window, done, found = _WINDOW, i + 1, []
-        while True:
-            # Only the run ends not tried yet (each run's points are its own, whatever the
-            # window).
-            stop = min(m - 1, i + window)
-            found.append(_runs_from(pts, dense, owner, vertex, i, done, stop, tol, max_radius,
-                                    chord_error))
-            ends = found[-1][0]
-            if stop == m - 1 or not len(ends) or ends[-1] < i + window - 2:
-                break
-            done, window = stop + 1, window * 2
-        ends, lams, sides = (np.concatenate(part) for part in zip(*found))
-        if not len(ends) or ends[0] != i + 1:
-            # A move is always a piece of its own (its line holds it exactly).
-            ends, lams, sides = (np.concatenate([[i + 1], ends]), np.concatenate([[0.0], lams]),
-                                 np.concatenate([[1.0], sides]))
-        runs.append(dict(zip(ends.tolist(), zip(lams.tolist(), sides.tolist()))))
+    def fits(rows: np.ndarray, ends: np.ndarray):
+        """``(ok, lam, side)`` of the runs ``rows[n]..ends[n]``, searched together in
+        chunks of similar length (bounded work: runs × points)."""
+        ok, lam, side = np.zeros(len(rows), bool), np.zeros(len(rows)), np.ones(len(rows))
+        order = np.argsort(ends - rows, kind="stable")
+        lengths = (ends - rows)[order]
+        c = 0
+        while c < len(order):
+            size = max(1, _CHUNK // (int(lengths[min(c + 1, len(order)) - 1]) * len(fractions)))
+            while size > 1 and size * int(lengths[min(c + size, len(order)) - 1]) * len(fractions) > _CHUNK:
+                size //= 2
+            part = order[c:c + size]
+            o, l, s = _runs_from(pts, dense, owner, vertex, rows[part], ends[part][:, None], tol,
+                                 max_radius, chord_error)
+            ok[part], lam[part], side[part] = o[:, 0], l[:, 0], s[:, 0]
+            c += size
+        return ok, lam, side
+
+    # reach[i]: the farthest end of a run from vertex i that one piece holds, found by
+    # galloping (ends i+2, i+4, i+8, ...) and bisection, for all vertices together; the
+    # runs to nearer ends are taken to fit as well (checked where chosen, below).  A move
+    # alone always fits (its line holds it exactly).
+    last = m - 1
+    reach = np.arange(1, m)
+    lam_at, side_at = np.zeros(m - 1), np.ones(m - 1)
+    rows, bad = np.arange(m - 1), np.full(m - 1, last + 1)
+    length = 2
+    while len(rows):
+        ends = np.minimum(rows + length, last)
+        ok, lam, side = fits(rows, ends)
+        reach[rows[ok]], lam_at[rows[ok]], side_at[rows[ok]] = ends[ok], lam[ok], side[ok]
+        bad[rows[~ok]] = ends[~ok]
+        rows = rows[ok & (ends < last)]
+        length *= 2
+    rows = np.flatnonzero(bad - reach > 1)
+    while len(rows):
+        ends = (reach[rows] + bad[rows]) // 2
+        ok, lam, side = fits(rows, ends)
+        reach[rows[ok]], lam_at[rows[ok]], side_at[rows[ok]] = ends[ok], lam[ok], side[ok]
+        bad[rows[~ok]] = ends[~ok]
+        rows = rows[bad[rows] - reach[rows] > 1]
+    excluded: set = set()                         # runs (i, j) known not to fit
     for _ in range(max(1, checks) if both_ways else 1):
-        best = np.full(m, np.iinfo(np.int64).max // 2, dtype=np.int64)
-        came = np.zeros(m, dtype=np.int64)
-        best[0] = 0
-        for i in range(m - 1):
-            for j, lam in runs[i].items():
-                if best[i] + 1 < best[j]:
-                    best[j], came[j] = best[i] + 1, i
-        chain, j = [], m - 1
-        while j > 0:
-            chain.append((int(came[j]), j))
-            j = int(came[j])
-        chain.reverse()
-        pieces = [_piece(pts[i], pts[j], *runs[i][j], int(index[i]), int(index[j]))
-                  for i, j in chain]
+        while True:
+            chain = _fewest(reach, excluded)
+            firsts = np.array([i for i, _ in chain])
+            lasts = np.array([j for _, j in chain])
+            lams, sides = lam_at[firsts].copy(), side_at[firsts].copy()
+            single = lasts == firsts + 1
+            lams[single], sides[single] = 0.0, 1.0
+            unsure = ~single & (lasts != reach[firsts])
+            if not unsure.any():
+                break
+            ok, lam, side = fits(firsts[unsure], lasts[unsure])
+            lams[unsure], sides[unsure] = lam, side
+            if ok.all():
+                break
+            # A run nearer than reach that no piece holds (ending near a semicircle, where
+            # the circles through its ends are centred on the chord): another is chosen.
+            excluded.update(zip(firsts[unsure][~ok].tolist(), lasts[unsure][~ok].tolist()))
+        pieces = [_piece(pts[i], pts[j], float(lam), float(side), int(index[i]), int(index[j]))
+                  for (i, j), lam, side in zip(chain, lams, sides)]
         if not both_ways:
             return pieces
-        worst = _own_deviations(pieces, pts, [i for i, _ in chain], [j for _, j in chain], tol)
-        missed = [run for run, w in zip(chain, worst) if run[1] > run[0] + 1 and w > tol]
-        if not missed:
+        worst = _own_deviations(pieces, pts, firsts.tolist(), lasts.tolist(), tol)
+        missed = (lasts > firsts + 1) & (worst > tol)
+        if not missed.any():
             for piece, w in zip(pieces, worst):
                 piece["deviation"] = float(w)
             return pieces
-        for i, j in missed:
-            del runs[i][j]
+        excluded.update(zip(firsts[missed].tolist(), lasts[missed].tolist()))
     # The last round still missed: those runs become their moves.
     out = []
     for (i, j), piece, w in zip(chain, pieces, worst):
@@ -334,71 +378,179 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
     return out
 
 
+def _fewest(reach: np.ndarray, excluded: set) -> list[tuple[int, int]]:
+    """The fewest runs ``(i, j)`` from vertex 0 to the last, where from vertex ``i`` every
+    end ``i + 1 .. reach[i]`` may be taken but the ``excluded`` runs (never a single
+    move): a dynamic program over the vertices, each run's start the first vertex that
+    reaches its end with the fewest pieces."""
+    m = len(reach) + 1
+    best = np.full(m, m, dtype=np.int64)
+    came = np.zeros(m, dtype=np.int64)
+    best[0] = 0
+    skip: dict = {}
+    for i, j in excluded:
+        skip.setdefault(i, []).append(j - i - 1)
+    for i in range(m - 1):
+        ends = slice(i + 1, int(reach[i]) + 1)
+        better = best[ends] > best[i] + 1
+        if i in skip:
+            better[skip[i]] = False
+        best[ends] = np.where(better, best[i] + 1, best[ends])
+        came[ends] = np.where(better, i, came[ends])
+    chain, j = [], m - 1
+    while j > 0:
+        chain.append((int(came[j]), j))
+        j = int(came[j])
+    chain.reverse()
+    return chain
+
 def _own_deviations(pieces, pts: np.ndarray, firsts, lasts, tol: float) -> np.ndarray:
     """For each piece joining vertices ``firsts[p]`` to ``lasts[p]``, an upper bound
-    ``(P,)`` of the larger of its two distances from its own stretch of the polyline:
-    the stretch's largest distance from the piece, exactly (a move's farthest point from
-    a circle is an end or the foot of the centre on it), and the piece's largest
-    distance from the stretch, from samples ``tol / 32`` apart (a bound to ``tol / 64``)."""
+    ``(P,)`` of the larger of its two distances from its own stretch of the polyline,
+    all pieces together:
+
+    - the stretch's largest distance from the piece, exactly (a move's farthest point
+      from a circle is an end or the foot of the centre on it);
+    - the piece's largest distance from the stretch, by branch and bound over parts of
+      the piece: a point's distance from the polyline changes no faster than the point
+      moves, so a sample's distance plus half its part's length bounds the part; parts
+      whose bound passes ``tol``, or the largest distance found by more than ``tol / 8``,
+      are halved, down to ``tol / 32``.  Each sample is measured against the few moves about
+      as far along the stretch as it is along the piece (any move's distance bounds the
+      nearest's); where the bound passes ``tol``, the piece is measured again against
+      every move of its stretch, from samples ``tol / 32`` apart.
+    """
+    firsts, lasts = np.asarray(firsts), np.asarray(lasts)
     out = np.zeros(len(pieces))
-    step = tol / 32
-    for p, (piece, i, j) in enumerate(zip(pieces, firsts, lasts)):
-        if j == i + 1:
-            continue
-        stretch = pts[i:j + 1]
-        a, b = stretch[:-1], stretch[1:]
-        if piece["kind"] == "line":
-            e = piece["end"] - piece["start"]
-            n = np.array([-e[1], e[0]]) / max(float(np.hypot(*e)), 1e-300)
-            to_piece = float(np.abs((stretch - piece["start"]) @ n).max())
-        else:
-            c, r = piece["centre"], piece["radius"]
-            ends = np.abs(np.hypot(*(stretch - c).T) - r).max()
-            ab = b - a
-            u = np.clip(((c - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0.0, 1.0)
-            foot = a + u[:, None] * ab
-            inner = float((r - np.hypot(*(foot - c).T)).max())
-            to_piece = max(float(ends), inner)
-        ab = b - a
-        length2 = np.maximum((ab * ab).sum(1), 1e-300)
-        for spacing in (tol / 4, step):              # coarse first; fine where it matters
-            samples, _ = sample_pieces([piece], spacing)
-            rel = samples[:, None, :] - a[None, :, :]
-            u = np.clip((rel * ab[None]).sum(2) / length2[None], 0.0, 1.0)
-            gap = np.hypot(*(rel - u[:, :, None] * ab[None]).transpose(2, 0, 1)).min(1)
-            out[p] = max(to_piece, float(gap.max()) + spacing / 2)
-            if out[p] <= tol:
-                break
+    multi = np.flatnonzero(lasts > firsts + 1)
+    if not len(multi):
+        return out
+    chosen = [pieces[p] for p in multi]
+    f, l = firsts[multi], lasts[multi]
+    arrays = _piece_arrays(chosen)
+    arc, start, end = arrays["arc"], arrays["start"], arrays["end"]
+    centre, radius, length = arrays["centre"], arrays["radius"], arrays["length"]
+    # The stretch from the piece: its vertices, and for an arc the feet of the centre.
+    count = l - f + 1
+    owner = np.repeat(np.arange(len(chosen)), count)
+    vert = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + f[owner]
+    e = end - start
+    normal = np.stack([-e[:, 1], e[:, 0]], 1) / np.maximum(np.hypot(*e.T), 1e-300)[:, None]
+    v = pts[vert]
+    off_line = np.abs(((v - start[owner]) * normal[owner]).sum(1))
+    off_arc = np.abs(np.hypot(*(v - centre[owner]).T) - radius[owner])
+    to_piece = np.zeros(len(chosen))
+    np.maximum.at(to_piece, owner, np.where(arc[owner], off_arc, off_line))
+    on_edge = vert < l[owner]
+    edge, eowner = vert[on_edge], owner[on_edge]
+    a, ab = pts[edge], pts[edge + 1] - pts[edge]
+    c = centre[eowner]
+    u = np.clip(((c - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0.0, 1.0)
+    inner = np.where(arc[eowner], radius[eowner] - np.hypot(*(a + u[:, None] * ab - c).T), 0.0)
+    np.maximum.at(to_piece, eowner, inner)
+    # The piece from the stretch.
+    run = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    counts = np.maximum(1, np.ceil(length / (4 * tol))).astype(np.int64)
+    which = np.repeat(np.arange(len(chosen)), counts)
+    width = 1.0 / counts[which]
+    along = (np.arange(len(which)) - np.repeat(np.cumsum(counts) - counts, counts) + 0.5) * width
+    found = np.zeros(len(chosen))
+    settled = []                                  # (piece, along, width, upper) of parts
+    while len(which):
+        points = _points_at(arrays, which, along)
+        place = run[f[which]] + along * (run[l[which]] - run[f[which]])
+        near = np.searchsorted(run, place, side="right") - 1
+        gap = np.full(len(points), np.inf)
+        for shift in range(-2, 3):
+            k = np.clip(near + shift, f[which], l[which] - 1)
+            gap = np.minimum(gap, _to_segments(points, pts[k], pts[k + 1]))
+        np.maximum.at(found, which, gap)
+        half = 0.5 * width * length[which]
+        upper = gap + half
+        split = ((upper > tol) | (upper > found[which] + tol / 8)) & (half > tol / 64)
+        settled.append((which[~split], along[~split], width[~split], upper[~split]))
+        which, along, width = which[split].repeat(2), along[split].repeat(2), 0.5 * width[split].repeat(2)
+        along = along + np.tile([-0.5, 0.5], len(which) // 2) * width
+    which, along, width, upper = (np.concatenate(part) for part in zip(*settled))
+    bound = np.zeros(len(chosen))
+    np.maximum.at(bound, which, upper)
+    out[multi] = np.maximum(to_piece, bound)
+    # Where the bound passes tol, the middles of the parts that pass it are measured
+    # against every move of the stretch: one farther than tol shows the piece misses
+    # (its distance is returned); else the piece is sampled ``tol / 32`` apart and each
+    # sample measured against every move.
+    over = upper > tol
+    if over.any():
+        q, points = which[over], _points_at(arrays, which[over], along[over])
+        moves = l[q] - f[q]
+        k = np.minimum(f[q][:, None] + np.arange(moves.max())[None, :], (l[q] - 1)[:, None])
+        exact = _to_segments(points[:, None, :], pts[k], pts[k + 1]).min(1)
+        shown = np.zeros(len(chosen))
+        np.maximum.at(shown, q, exact)
+        for p in np.unique(q):
+            if shown[p] > tol:
+                out[multi[p]] = max(to_piece[p], shown[p])
+                continue
+            i, j = f[p], l[p]
+            samples, _ = sample_pieces([chosen[p]], tol / 32)
+            gap = _to_segments(samples[:, None, :], pts[i:j][None], pts[i + 1:j + 1][None]).min(1)
+            out[multi[p]] = max(to_piece[p], float(gap.max()) + tol / 64)
     return out
 
 
+def _to_segments(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances ``(...)`` of points ``(..., 2)`` from the segments ``a``–``b`` ``(..., 2)``
+    (broadcast)."""
+    ab, rel = b - a, points - a
+    t = np.clip((rel * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0.0, 1.0)
+    return np.hypot(*np.moveaxis(rel - t[..., None] * ab, -1, 0))
+
+
 # --------------------------------------------------------------------------- checking
+
+def _piece_arrays(pieces: Sequence[dict]) -> dict:
+    """Planar pieces as arrays: ``start``, ``end``, ``centre`` ``(n, 2)``; ``radius``,
+    ``sweep``, ``sense`` (±1), ``angle`` (of the start about the centre), ``length``
+    ``(n,)``; ``arc`` ``(n,)`` bool."""
+    n = len(pieces)
+    start, end = np.empty((n, 2)), np.empty((n, 2))
+    centre, radius = np.zeros((n, 2)), np.zeros(n)
+    sweep, sense, arc = np.zeros(n), np.ones(n), np.zeros(n, bool)
+    for k, piece in enumerate(pieces):
+        start[k], end[k] = _np(piece["start"]), _np(piece["end"])
+        if piece["kind"] == "arc":
+            arc[k] = True
+            centre[k], radius[k], sweep[k] = _np(piece["centre"]), float(piece["radius"]), float(piece["sweep"])
+            sense[k] = 1.0 if float(_np(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
+        elif piece["kind"] != "line":
+            raise ValueError(f"cannot sample a piece of kind {piece['kind']!r} (lines and arcs only)")
+    length = np.where(arc, radius * sweep, np.hypot(*(end - start).T))
+    return dict(start=start, end=end, centre=centre, radius=radius, sweep=sweep, sense=sense,
+                arc=arc, length=length, angle=np.arctan2(*(start - centre).T[::-1]))
+
+
+def _points_at(arrays: dict, piece: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Points ``(S, 2)`` at fractions ``u (S,)`` of the lengths of pieces ``piece (S,)``."""
+    phi = arrays["angle"][piece] + arrays["sense"][piece] * arrays["sweep"][piece] * u
+    on_arc = arrays["centre"][piece] + arrays["radius"][piece, None] * np.stack([np.cos(phi), np.sin(phi)], 1)
+    start = arrays["start"][piece]
+    on_line = start + u[:, None] * (arrays["end"][piece] - start)
+    return np.where(arrays["arc"][piece, None], on_arc, on_line)
+
 
 def sample_pieces(pieces: Sequence[dict], step: float) -> tuple[np.ndarray, float]:
     """Points ``(S, 2)`` along planar pieces no farther than ``step`` apart (each piece's
     ends included), and how far the chords between them may lie inside an arc (the
     largest sagitta)."""
-    out, sagitta = [], 0.0
-    for piece in pieces:
-        start = _np(piece["start"])
-        end = _np(piece["end"])
-        if piece["kind"] == "line":
-            count = max(1, math.ceil(float(np.hypot(*(end - start))) / step))
-            u = np.linspace(0.0, 1.0, count + 1)[:, None]
-            out.append(start + u * (end - start))
-        elif piece["kind"] == "arc":
-            centre, radius, sweep = _np(piece["centre"]), float(piece["radius"]), float(piece["sweep"])
-            sense = 1.0 if float(_np(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
-            count = max(1, math.ceil(radius * sweep / step))
-            a0 = math.atan2(*(start - centre)[::-1])
-            phi = a0 + sense * np.linspace(0.0, sweep, count + 1)
-            arc = centre + radius * np.stack([np.cos(phi), np.sin(phi)], 1)
-            arc[0], arc[-1] = start, end
-            out.append(arc)
-            sagitta = max(sagitta, radius * (1 - math.cos(sweep / count / 2)))
-        else:
-            raise ValueError(f"cannot sample a piece of kind {piece['kind']!r} (lines and arcs only)")
-    return np.concatenate(out), sagitta
+    arrays = _piece_arrays(pieces)
+    counts = np.maximum(1, np.ceil(arrays["length"] / step)).astype(np.int64)
+    piece = np.repeat(np.arange(len(pieces)), counts + 1)
+    offsets = np.cumsum(counts + 1) - (counts + 1)
+    samples = _points_at(arrays, piece, (np.arange(len(piece)) - offsets[piece]) / counts[piece])
+    samples[offsets], samples[offsets + counts] = arrays["start"], arrays["end"]
+    radius, sweep = arrays["radius"], arrays["sweep"]
+    sagitta = float(np.where(arrays["arc"], radius * (1 - np.cos(sweep / counts / 2)), 0.0).max(initial=0.0))
+    return samples, sagitta
 
 
 def _edge_samples(verts: np.ndarray, step: float, edges: bool = False):
