@@ -660,3 +660,18 @@ def test_slicer_dialects_are_read_and_welded(feature_line, feature, relative_e, 
     assert weld.feature == feature and weld.kind != "kept" and weld.moves_out < weld.moves_in / 2
     _check_program(text, report.text, TOL)
     assert feature_line in report.text.splitlines()
+
+
+def test_the_g1_fit_is_tried_only_where_the_g0_weld_leaves_kinks():
+    # A G1 chain of arcs comes out of the G0 weld with G1 joints (smooth_joints): no fit
+    # is spent on it.  The lobe keeps kinks G0: it is fitted.
+    smooth = _g1_chain_samples()
+    lobe = _csv("small_feature_lobe.csv")
+    calls = []
+
+    def counting_fit(points, **options):
+        calls.append(len(points))
+        return arcsplines.fit(points, **options)
+    report = evolution.weld_gcode(_gcode([smooth, lobe]), tol=TOL, fit=counting_fit, workers=1)
+    assert report.paths[0].kinks == 0 and report.fits[0] is None
+    assert report.fits[1] is not None and len(calls) == 1

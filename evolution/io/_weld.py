@@ -7,9 +7,10 @@ path, and writes the program back with every other line as it was.  Each path ge
   both ways (:func:`evolution.fitting.weld_polyline`: a dynamic program, checked), its
   joints then made tangent-continuous wherever the path does not turn there and as many
   pieces still hold it (:func:`evolution.fitting.smooth_joints`);
-- where a family's ``fit`` is given, the G1 fit of the path (corners where the path
-  turns, tangent-continuous elsewhere), taken where it is checked within the tolerance
-  both ways and needs no more moves than the G0 welding;
+- where a family's ``fit`` is given and the G0 weld leaves a joint that is neither G1
+  nor a corner, the G1 fit of the path (corners where the path turns, tangent-continuous
+  elsewhere), taken where it is checked within the tolerance both ways and needs no more
+  moves than the G0 welding;
 - its original moves where neither would make them fewer.
 
 Nothing is written unchecked: every piece is measured against its own path both ways
@@ -295,7 +296,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         tol: the largest distance, both ways, between the written path and the original
             moves (file units).
         fit: a family's ``fit(points, tol=..., **fit_options) -> FitResult`` for G1 fits
-            (``arcsplines.fit``), or None for G0 welding only (fast).
+            (``arcsplines.fit``) of the paths whose G0 weld leaves kinks, or None for G0
+            welding only (fast).
         max_radius: arcs of larger radius are written as lines (or not at all).
         mm_per_arc_segment, min_arc_segments: the firmware's arc chords (Marlin: 1.0 and
             72); the chords' distance inside each arc comes off the tolerance.  None: the
@@ -353,7 +355,12 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     fitted = [None] * len(vertices)
     fitted_closed = [None] * len(vertices)
     if fit is not None:
-        wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3]
+        # Only where the G0 weld leaves joints that are neither G1 nor corners, or welds
+        # nothing: a G1 fit is taken only with no more moves, and on the shared prints it
+        # never needed fewer than the G0 weld (brace layers 1-3 and bee: none of 122
+        # paths), so elsewhere it would cost a fit to tie.
+        wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3 and
+                  (g0[i] is None or _kinks(g0[i]) > 0)]
         jobs = [(i, False) for i in wanted] + [(i, True) for i in wanted if loops[i]]
         if jobs:
             sets = [densify(torch.from_numpy(vertices[i]), FIT_SPACING * tol)[:-1 if closed else None]
@@ -403,8 +410,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                 weld.reason = g1_failed[0] if g1_failed else "fewer moves G0"
             weld.kind, weld.pieces, weld.deviation = kind, pieces, deviation
             weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
-            turns = joint_turns(pieces)
-            weld.kinks = int(((turns >= G1_JUMP) & (turns <= CORNER_ANGLE)).sum())
+            weld.kinks = _kinks(pieces)
             chosen.append(pieces)
         welds.append(weld)
     text = write_gcode(None, chosen, program, digits=digits)
@@ -413,6 +419,12 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         Path(target).write_bytes(data)
     return WeldReport(welds, text, bytes_in, len(data), time.perf_counter() - started, tol, fitted,
                       program)
+
+
+def _kinks(pieces: list[dict]) -> int:
+    """Joints of a chain that are neither G1 nor corners."""
+    turns = joint_turns(pieces)
+    return int(((turns >= G1_JUMP) & (turns <= CORNER_ANGLE)).sum())
 
 
 def _layer_boxes(program: GcodeProgram) -> dict:
