@@ -441,11 +441,12 @@ def test_loops_are_fitted_closed_smooth_through_their_seam():
     report = evolution.weld_gcode(text, tol=TOL, fit=arcsplines.fit, workers=1)
     _check_program(text, report.text, TOL)
     circle_weld, rect_weld = report.paths
-    assert circle_weld.kind == "g1" and circle_weld.moves_out == 2 and circle_weld.arcs == 2
+    # (The G0 weld's two arcs already meet G1 at both joints: no fit is spent on it.)
+    assert circle_weld.moves_out == 2 and circle_weld.arcs == 2 and circle_weld.kinks == 0
     assert np.allclose(circle_weld.pieces[0]["start"], circle[0], atol=1e-12)
     assert np.allclose(circle_weld.pieces[-1]["end"], circle[0], atol=1e-12)
     assert _tangent_jumps(circle_weld.pieces + circle_weld.pieces[:1]).max() < 1e-3
-    assert rect_weld.kind == "g1" and rect_weld.moves_out == 5 and rect_weld.arcs == 0
+    assert rect_weld.moves_out == 5 and rect_weld.arcs == 0 and rect_weld.kinks == 0
     jumps = _tangent_jumps(rect_weld.pieces + rect_weld.pieces[:1])
     assert np.sort(jumps)[-4:] == pytest.approx([math.pi / 2] * 4, abs=1e-3)
     assert np.sort(jumps)[0] < 1e-3                                    # the seam, mid-side

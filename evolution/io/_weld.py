@@ -70,10 +70,10 @@ class PathWeld:
         moves_in, moves_out: the path's moves before and after (arcs among them: ``arcs``).
         deviation: the larger of the two distances between what is written and the
             original moves (an upper bound; 0 for a kept path).
-        kinks: joints of what is written that are neither G1 (a tangent jump below
-            :data:`~evolution.fitting.G1_JUMP`) nor corners (above
-            :data:`~evolution.fitting.CORNER_ANGLE`): where no tangent-continuous chain of
-            as many pieces holds the tolerance.
+        kinks: joints of what is written (a loop's seam among them) that are neither G1
+            (a tangent jump below :data:`~evolution.fitting.G1_JUMP`) nor corners (above
+            :data:`~evolution.fitting.CORNER_ANGLE`): where no tangent-continuous chain
+            of as many pieces holds the tolerance.
         pieces: what is written (``curve.pieces()``-like dicts), None for a kept path.
     """
 
@@ -360,7 +360,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         # never needed fewer than the G0 weld (brace layers 1-3 and bee: none of 122
         # paths), so elsewhere it would cost a fit to tie.
         wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3 and
-                  (g0[i] is None or _kinks(g0[i]) > 0)]
+                  (g0[i] is None or _kinks(g0[i], loops[i]) > 0)]
         jobs = [(i, False) for i in wanted] + [(i, True) for i in wanted if loops[i]]
         if jobs:
             sets = [densify(torch.from_numpy(vertices[i]), FIT_SPACING * tol)[:-1 if closed else None]
@@ -410,7 +410,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                 weld.reason = g1_failed[0] if g1_failed else "fewer moves G0"
             weld.kind, weld.pieces, weld.deviation = kind, pieces, deviation
             weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
-            weld.kinks = _kinks(pieces)
+            weld.kinks = _kinks(pieces, loops[index])
             chosen.append(pieces)
         welds.append(weld)
     text = write_gcode(None, chosen, program, digits=digits)
@@ -421,9 +421,9 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                       program)
 
 
-def _kinks(pieces: list[dict]) -> int:
-    """Joints of a chain that are neither G1 nor corners."""
-    turns = joint_turns(pieces)
+def _kinks(pieces: list[dict], loop: bool = False) -> int:
+    """Joints of a chain that are neither G1 nor corners (a loop's seam among them)."""
+    turns = joint_turns(pieces + pieces[:1] if loop else pieces)
     return int(((turns >= G1_JUMP) & (turns <= CORNER_ANGLE)).sum())
 
 
