@@ -249,6 +249,33 @@ def test_fit_many_keeps_order_and_errors(fits):
     assert results[2].converged and len(results[2].pieces()) == len(reference.pieces())
 
 
+def test_fit_many_sends_whole_batches():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from evolution.io._many import BATCHES_PER_WORKER, _batches
+
+    sizes = [5, 400, 40, 40, 3, 200, 7, 90, 60, 11]
+    batches = _batches([range(n) for n in sizes], workers=1)
+    assert sorted(i for b in batches for i in b) == list(range(len(sizes)))
+    assert len(batches) == BATCHES_PER_WORKER
+    loads = [sum(sizes[i] for i in b) for b in batches]
+    assert max(loads) == 400                      # the largest alone; the rest dealt about it
+
+    class Counting(ThreadPoolExecutor):
+        tasks = 0
+
+        def submit(self, *args, **kwargs):
+            Counting.tasks += 1
+            return super().submit(*args, **kwargs)
+    sets = [_sine()[: 40 + 10 * k] for k in range(12)] + [[[0.0, 0.0], [1.0, float("nan")], [2.0, 0.0]]]
+    with Counting(2) as pool:
+        results = arcsplines.fit_many(sets, tol=TOL, executor=pool, workers=2, progress=False)
+    assert Counting.tasks == 2 * BATCHES_PER_WORKER
+    assert isinstance(results[-1], ValueError)
+    alone = arcsplines.fit(sets[3], tol=TOL)
+    assert torch.equal(results[3].curve.s, alone.curve.s)
+
+
 def test_fit_many_on_a_dask_cluster():
     distributed = pytest.importorskip("distributed")
     sets = [_sine(), _sine()[:2], _sine() * 2]

@@ -51,7 +51,10 @@ def fit_many(fit: Callable, point_sets: Sequence, *, executor: Executor | None =
         executor: where the fits run, e.g. ``distributed.Client(...).get_executor()``
             for a Dask cluster; default: a process pool on the local cores (``workers``
             processes, default all cores; one thread each).  With one point set or
-            ``workers=1`` and no executor, the fits run here.
+            ``workers=1`` and no executor, the fits run here.  Each task is a batch of
+            point sets (``BATCHES_PER_WORKER × workers`` batches of about equal total
+            size; give a cluster's ``workers``), so a task's fixed cost is paid per
+            batch, not per curve.
         progress: show a progress bar (tqdm, on stderr).
         each: optional options per point set (e.g. ``closed``), added to ``options``.
         options: passed to ``fit`` for every point set.
@@ -86,18 +89,43 @@ def fit_many(fit: Callable, point_sets: Sequence, *, executor: Executor | None =
                 slots[i] = _unpack(payload, i)
                 bar.update(1)
         else:
-            futures = {executor.submit(_fit_one, fit, points, {**options, **each[i]}): i
-                       for i, points in enumerate(point_sets)}
+            futures = {executor.submit(_fit_batch, fit, [(point_sets[i], {**options, **each[i]}) for i in batch]):
+                       batch for batch in _batches(point_sets, workers)}
             for future in as_completed(futures):
-                i = futures[future]
+                batch = futures[future]
                 error = future.exception()
-                slots[i] = error if error is not None else _unpack(future.result(), i)
-                bar.update(1)
+                payloads = [None] * len(batch) if error is not None else future.result()
+                for i, payload in zip(batch, payloads):
+                    slots[i] = error if error is not None else _unpack(payload, i)
+                bar.update(len(batch))
     finally:
         bar.close()
         if own is not None:
             own.shutdown()
     return slots
+
+
+def _fit_batch(fit: Callable, jobs: list) -> list[bytes]:
+    """:func:`_fit_one` for each ``(points, options)`` of a batch, in one task."""
+    return [_fit_one(fit, points, options) for points, options in jobs]
+
+
+#: Batches per worker: enough to even out the load, few enough that each task's fixed
+#: cost (sending the fit, the points and the results) is paid rarely.
+BATCHES_PER_WORKER = 4
+
+
+def _batches(point_sets: Sequence, workers: int) -> list[list[int]]:
+    """Indices of the point sets dealt into ``BATCHES_PER_WORKER × workers`` batches of
+    about equal total size (largest first, each to the lightest batch so far)."""
+    count = min(len(point_sets), max(1, workers * BATCHES_PER_WORKER))
+    sizes = [len(points) for points in point_sets]
+    batches, loads = [[] for _ in range(count)], [0] * count
+    for i in sorted(range(len(sizes)), key=lambda k: -sizes[k]):
+        lightest = min(range(count), key=loads.__getitem__)
+        batches[lightest].append(i)
+        loads[lightest] += sizes[i]
+    return [sorted(b) for b in batches if b]
 
 
 def _unpack(payload: bytes, index: int):

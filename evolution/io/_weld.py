@@ -309,7 +309,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             the original moves spread it.
         refit_arcs: G2/G3 already in the program are flattened into the paths and welded
             again (by default they are kept as they are).
-        workers: processes for the G1 fits (:func:`~._many.fit_many`).
+        workers: processes for the G0 welds and the G1 fits (:func:`~._many.fit_many`;
+            default all cores).
         progress: a progress bar on stderr for the G1 fits.
 
     Returns:
@@ -336,16 +337,17 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     boxes = _layer_boxes(program)
     vertices = [p.points.numpy() for p in program.paths]
     welds: list[PathWeld] = []
-    g0 = []
-    for path, pts in zip(program.paths, vertices):
-        moves = path.last_line - path.first_line + 1          # lines replaced
-        if moves < 2:
-            g0.append(None)
-            continue
-        pieces = weld_polyline(pts, inner, max_radius=max_radius, chord_error=chord_error)
-        if len(pieces) < moves:
-            pieces = smooth_joints(pieces, pts, inner, max_radius=max_radius, chord_error=chord_error)
-        g0.append(pieces if len(pieces) < moves else None)
+    g0: list = [None] * len(vertices)
+    lines = [path.last_line - path.first_line + 1 for path in program.paths]   # lines replaced
+    welded = [i for i, moves in enumerate(lines) if moves >= 2]
+    for i, pieces in zip(welded, fit_many(_weld_g0, [vertices[i] for i in welded], workers=workers,
+                                          progress=False, each=[{"moves": lines[i]} for i in welded],
+                                          tol=inner, max_radius=max_radius,
+                                          mm_per_arc_segment=mm_per_arc_segment,
+                                          min_arc_segments=min_arc_segments)):
+        if isinstance(pieces, BaseException):
+            raise pieces
+        g0[i] = pieces
     # A path that ends where it began is a loop: it is fitted both open and closed.  The
     # closed fit is smooth through the seam unless the data turn there (a circle is one
     # arc, not three on one circle); the open one has a joint at the path's start for
@@ -419,6 +421,18 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         Path(target).write_bytes(data)
     return WeldReport(welds, text, bytes_in, len(data), time.perf_counter() - started, tol, fitted,
                       program)
+
+
+def _weld_g0(points: np.ndarray, *, tol: float, moves: int, max_radius: float,
+             mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list | None:
+    """A path's G0 weld (:func:`weld_polyline`, then :func:`smooth_joints`), or None
+    where it would not replace its ``moves`` lines by fewer; a module function, so that
+    worker processes can run it."""
+    chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
+    pieces = weld_polyline(points, tol, max_radius=max_radius, chord_error=chord_error)
+    if len(pieces) < moves:
+        pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error)
+    return pieces if len(pieces) < moves else None
 
 
 def _kinks(pieces: list[dict], loop: bool = False) -> int:
