@@ -11,6 +11,13 @@ Series, every fit with the library's defaults and a fixed tolerance in data unit
 - ``ph``: PH Example 1 (the paper's settings), and the winding curve of Example 2 with
   10,000 points from 50 spans (``segments=50``, tol = 1e-3 × its extent), from the
   default tangent start and from the paper's straight-line start.
+- ``paths`` (issue 25: many small curves): N sparse planar tool paths of 40 points
+  (:func:`toolpath_shapes.slicer_arc_chain`: chains of arcs of radius 0.5–20 mm,
+  chords of sagitta 0.0125 mm), tol 0.025 mm, through ``arcsplines.fit_many`` on the
+  local cores, beside a loop of ``arcsplines.fit`` and a loop of ``splprep`` in the same
+  process; ``one``: one path alone (the median of 9 fits: a fit's fixed cost);
+  ``brace``: the shared Anisoprint print (231k moves) through ``weld_gcode`` as the
+  command line runs it (full run only, where ``../shared`` is there).
 
 Each case runs in a fresh process (a small fit first warms it up, untimed), so its peak
 memory is that process's largest resident set (torch's own ~0.35 GB included).  Where
@@ -23,7 +30,7 @@ times in the same process.  Slopes are least-squares fits of log time on log siz
 target counts as met where time, memory and ratio are within it and the curve stays
 within :data:`STRAY_LIMIT` tolerances of the data polyline (``stray/tol``).
 
-    python -m experiments.bench_scaling [--quick] [--out results] [--series points segments ph]
+    python -m experiments.bench_scaling [--quick] [--out results] [--series points segments ph paths]
         [--timeout seconds-per-case]
 """
 
@@ -31,6 +38,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -47,7 +55,14 @@ SIZES = {
     "points": ([1_000, 3_000, 10_000, 30_000, 100_000, 300_000, 1_000_000], [500, 1_000]),
     "segments": ([300, 1_000, 3_000, 10_000, 30_000, 100_000], [300]),
     "ph": (["example1", "tangent:10000", "line:10000"], ["example1", "tangent:1000"]),
+    "paths": (["one", "10", "100", "1000", "brace"], ["one", "10", "30"]),
 }
+#: Points per path of the ``paths`` series (slicer-sampled chains of arcs).
+PATH_POINTS = 40
+#: The ``paths`` series' targets (issue 25): case -> seconds.
+PATH_TARGETS = {"paths:one": 0.03, "paths:1000": 2.0, "paths:brace": 30.0}
+#: ... and the slope of time on the number of paths.
+PATH_SLOPE_TARGET = 1.1
 #: The reference path runs up to these sizes (its cost grows as points × segments).
 REFERENCE_MAX = {"points": 10_000, "segments": 3_000}
 #: The issue's targets: case -> (seconds, peak GiB or None).
@@ -119,6 +134,8 @@ def run_case(spec: str) -> dict:
             phsplines.fit(ph_examples.winding_curve(300), segments=50, tol=tol, initial=start, warn=False)
             result = phsplines.fit(data, segments=50, tol=tol, initial=start, warn=False)
             row = _row(result, tol)
+    elif series == "paths":
+        return _paths_case(parts[1])
     else:
         points = int(parts[1])
         data, tol = _helix_case(series, points)
@@ -132,6 +149,101 @@ def run_case(spec: str) -> dict:
     row["points"] = points
     row["peak_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     return row
+
+
+def _paths_case(size: str) -> dict:
+    import arcsplines
+    from .toolpath_shapes import TOL, slicer_arc_chain
+    warm = slicer_arc_chain(PATH_POINTS, seed=10 ** 6)
+    arcsplines.fit(warm, tol=TOL, warn=False)
+    if size == "brace":
+        from evolution.io import weld_gcode
+        from .bench_gcode import SHARED
+        started = time.perf_counter()
+        report = weld_gcode(SHARED / "brace.gcode.gz", tol=TOL, fit=arcsplines.fit)
+        seconds = time.perf_counter() - started
+        return dict(seconds=seconds, paths=len(report.paths), moves_in=report.moves_in,
+                    moves_out=report.moves_out, kinks=report.kinks, moves_per_second=report.moves_in / seconds,
+                    peak_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20)
+    if size == "one":
+        times = []
+        for seed in range(9):
+            path = slicer_arc_chain(PATH_POINTS, seed=seed)
+            started = time.perf_counter()
+            result = arcsplines.fit(path, tol=TOL, warn=False)
+            times.append(time.perf_counter() - started)
+        return dict(seconds=float(np.median(times)), paths=1, seconds_all=times,
+                    peak_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20)
+    count = int(size)
+    paths = [slicer_arc_chain(PATH_POINTS, seed=seed) for seed in range(count)]
+    started = time.perf_counter()
+    results = arcsplines.fit_many(paths, tol=TOL, warn=False, progress=False)
+    seconds = time.perf_counter() - started
+    started = time.perf_counter()
+    alone = [arcsplines.fit(path, tol=TOL, warn=False) for path in paths]
+    one_by_one = time.perf_counter() - started
+    same = all(torch.equal(a.curve.s, b.curve.s) for a, b in zip(results, alone))
+    spline = sum(_splprep_seconds(path, TOL) for path in paths)
+    return dict(seconds=seconds, paths=count, one_by_one_seconds=one_by_one, splprep_seconds=spline,
+                converged=sum(r.converged for r in results), pieces=sum(len(r.pieces()) for r in results),
+                same_as_one_by_one=same, workers=os.cpu_count(),
+                peak_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20)
+
+
+def _paths_line(key: str, row: dict) -> str:
+    if "failed" in row:
+        return f"{key:14s} failed: {row['failed']}"
+    target = PATH_TARGETS.get(key)
+    met = "" if target is None else ("met" if row["seconds"] <= target else "MISSED") + f" (≤ {target:g} s)"
+    if key == "paths:brace":
+        return (f"{key:14s} {row['paths']:>6d} {row['seconds']:>9.2f}   moves {row['moves_in']} -> {row['moves_out']}, "
+                f"{row['moves_per_second']:,.0f} moves/s, {row['kinks']} kinks  {met}")
+    return (f"{key:14s} {row['paths']:>6d} {row['seconds']:>9.3f} {_fmt(row.get('one_by_one_seconds'), '>10.3f')} "
+            f"{_fmt(row.get('splprep_seconds'), '>9.4f')} "
+            f"{_fmt(row['seconds'] / row['splprep_seconds'] if row.get('splprep_seconds') else None, '>9.0f')} "
+            f"{_fmt(row.get('converged'), '>6d')} {_fmt(row.get('pieces'), '>7d')} "
+            f"{'' if 'same_as_one_by_one' not in row else ('same' if row['same_as_one_by_one'] else 'DIFFER'):>5s}  {met}")
+
+
+def _paths_table(sizes, timeout: float) -> dict:
+    print(f"{'case':14s} {'paths':>6s} {'time/s':>9s} {'loop/s':>10s} {'splprep/s':>9s} {'/splprep':>9s} "
+          f"{'conv':>6s} {'pieces':>7s} {'=loop':>5s}  target")
+    table = {}
+    for size in sizes:
+        key = f"paths:{size}"
+        if size == "brace":
+            from .bench_gcode import SHARED
+            if not (SHARED / "brace.gcode.gz").exists():
+                continue
+        table[key] = row = _in_subprocess(key, timeout)
+        print(_paths_line(key, row), flush=True)
+    counted = [r for k, r in table.items() if k.split(":")[1].isdigit() and "failed" not in r]
+    slope_paths = slope([r["paths"] for r in counted], [r["seconds"] for r in counted])
+    print(f"slope of log time on log paths: {slope_paths:.2f} (target ≤ {PATH_SLOPE_TARGET:g})")
+    return dict(cases=table, slope=slope_paths)
+
+
+def _plot_paths(paths: dict, path):
+    """Time against the number of paths: fit_many, the loop of fits, the loop of
+    splprep; and fit_many's speed-up over the loop."""
+    import matplotlib.pyplot as plt
+    rows = [r for k, r in paths["cases"].items() if k.split(":")[1].isdigit() and "failed" not in r]
+    if not rows:
+        return
+    n = [r["paths"] for r in rows]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(9, 3.4))
+    ax.loglog(n, [r["seconds"] for r in rows], "o-", color="tab:red",
+              label=f"fit_many (slope {paths['slope']:.2f})")
+    ax.loglog(n, [r["one_by_one_seconds"] for r in rows], "s--", color="grey", label="loop of fit")
+    ax.loglog(n, [r["splprep_seconds"] for r in rows], "^:", color="tab:green", label="loop of splprep")
+    ax.set_xlabel(f"paths of {PATH_POINTS} points")
+    ax.set_ylabel("seconds")
+    ax.legend(fontsize=8)
+    bx.semilogx(n, [r["one_by_one_seconds"] / r["seconds"] for r in rows], "o-", color="tab:blue")
+    bx.set_xlabel(f"paths of {PATH_POINTS} points")
+    bx.set_ylabel("speed-up of fit_many over the loop")
+    fig.suptitle(f"Many small curves, {os.cpu_count()}-core CPU, float64", fontsize=9)
+    common.save(fig, path)
 
 
 def _in_subprocess(spec: str, timeout: float) -> dict:
@@ -168,7 +280,7 @@ def main(argv=None):
     print(f"{'case':22s} {'points':>8s} {'segs':>6s} {'pieces':>6s} {'steps':>5s} {'nfe':>4s} {'time/s':>8s} "
           f"{'peak GiB':>8s} {'max/tol':>7s} {'stray/tol':>9s} {'ref/s':>7s} {'ref/ours':>8s} {'splprep/s':>9s} {'ours/splprep':>12s}  target")
     for series, sizes in SIZES.items():
-        if series not in args.series:
+        if series not in args.series or series == "paths":
             continue
         for size in sizes[pick]:
             key = f"{series}:{size}"
@@ -199,9 +311,14 @@ def main(argv=None):
         big = [r for r in rows if r["points"] >= 10_000]
         fits[series + " (>= 10^4 points)"] = slope([r[x_key] for r in big], [r["seconds"] for r in big])
     for name, value in fits.items():
+        if not any(k.startswith(name.split()[0] + ":") for k in table):
+            continue
         print(f"slope of log time on log {name.split()[0]}: {value:.2f}" + ("" if " " not in name else f" {name.split(' ', 1)[1]}"))
-    common.write_json(out / "bench_scaling.json", dict(cases=table, slopes=fits))
+    paths = _paths_table(SIZES["paths"][pick], args.timeout) if "paths" in args.series else None
+    common.write_json(out / "bench_scaling.json", dict(cases=table, slopes=fits, paths=paths))
     _plot(table, fits, out / "bench_scaling.png")
+    if paths:
+        _plot_paths(paths, out / "bench_scaling_paths.png")
     print(f"wrote {out / 'bench_scaling.json'}, bench_scaling.png")
     return {k: {c: v for c, v in r.items() if not isinstance(v, (list, dict))} for k, r in table.items()}
 
