@@ -676,3 +676,25 @@ def test_the_g1_fit_is_tried_only_where_the_g0_weld_leaves_kinks():
     report = evolution.weld_gcode(_gcode([smooth, lobe]), tol=TOL, fit=counting_fit, workers=1)
     assert report.paths[0].kinks == 0 and report.fits[0] is None
     assert report.fits[1] is not None and len(calls) == 1
+
+
+def test_a_stadium_loop_is_welded_g1_its_flattest_arcs_written_as_lines():
+    # Half circles of radius 18.6 joined by straight sides, sampled as a perimeter (the
+    # brace print's loops): the G1 chain the smoothing finds has near-lines for sides,
+    # some flatter than max_radius; those are written as lines, and every joint, the
+    # seam too, is G1 (it was four kinks while such a chain was refused).
+    r, side = 18.6, 30.0
+    phi = np.linspace(-np.pi / 2, np.pi / 2, 40)
+    right = np.stack([side + r * np.cos(phi), r * np.sin(phi)], 1)
+    left = np.stack([-r * np.cos(phi), -r * np.sin(phi)], 1)
+    top = np.stack([np.linspace(side, 0, 12)[1:-1], np.full(10, r)], 1)
+    bottom = np.stack([np.linspace(0, side, 12)[1:-1], np.full(10, -r)], 1)
+    loop = np.concatenate([bottom[5:], right, top, left, bottom[:5]])
+    loop = np.concatenate([loop, loop[:1]]) + 100.0
+    text = _gcode([loop])
+    report = evolution.weld_gcode(text, tol=TOL)
+    _check_program(text, report.text, TOL)
+    (weld,) = report.paths
+    assert weld.kinks == 0 and weld.moves_out <= 7          # a half circle is two arcs
+    assert _tangent_jumps(weld.pieces + weld.pieces[:1]).max() < 1e-3
+    assert all(p["radius"] <= evolution.io.MAX_RADIUS for p in weld.pieces if p["kind"] == "arc")

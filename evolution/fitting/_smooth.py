@@ -196,6 +196,11 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
     if not np.isfinite(x).all():
         return None
     chain = _pieces(*_chain(x, start, end, count), firsts, lasts)
+    # An arc flatter than max_radius that turns by less than G1_JUMP / 2 either end is
+    # written as its chord: the joints stay G1 (a line where the fit found a near-line).
+    chain = [dict(kind="line", start=p["start"], end=p["end"], first=p["first"], last=p["last"])
+             if p["kind"] == "arc" and p["radius"] > max_radius and p["sweep"] < G1_JUMP else p
+             for p in chain]
     if limit_broken(chain, tol, max_radius, chord_error):
         return None
     deviation = max(deviation_both_ways(chain, verts, tol))
