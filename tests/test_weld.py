@@ -698,3 +698,26 @@ def test_a_stadium_loop_is_welded_g1_its_flattest_arcs_written_as_lines():
     assert weld.kinks == 0 and weld.moves_out <= 7          # a half circle is two arcs
     assert _tangent_jumps(weld.pieces + weld.pieces[:1]).max() < 1e-3
     assert all(p["radius"] <= evolution.io.MAX_RADIUS for p in weld.pieces if p["kind"] == "arc")
+
+
+def test_a_loop_is_smoothed_through_its_seam():
+    # A stadium started in a half circle, printed to 3 decimals: smoothed as an open
+    # chain from its start, no G1 chain of as many pieces holds it (its seam is free and
+    # one joint stays kinked); smoothed closed, every joint and the seam are G1.
+    from evolution.fitting import smooth_joints, weld_polyline
+    r, side = 18.6, 30.0
+    phi = np.linspace(-np.pi / 2, np.pi / 2, 40)
+    right = np.stack([side + r * np.cos(phi), r * np.sin(phi)], 1)
+    left = np.stack([-r * np.cos(phi), -r * np.sin(phi)], 1)
+    top = np.stack([np.linspace(side, 0, 12)[1:-1], np.full(10, r)], 1)
+    bottom = np.stack([np.linspace(0, side, 12)[1:-1], np.full(10, -r)], 1)
+    loop = np.concatenate([right[13:], top, left, bottom, right[:13]])
+    loop = np.round(np.concatenate([loop, loop[:1]]) + 100.0, 3)
+    pieces = weld_polyline(loop, TOL, max_radius=9999.0)
+    opened = smooth_joints(pieces, loop, TOL, max_radius=9999.0)
+    closed = smooth_joints(pieces, loop, TOL, max_radius=9999.0, closed=True)
+    assert len(closed) == len(pieces)
+    assert _tangent_jumps(closed + closed[:1]).max() < 1e-3
+    assert _tangent_jumps(opened).max() >= 1e-3
+    assert max(p["deviation"] for p in closed) <= TOL
+    assert np.allclose(closed[0]["start"], loop[0]) and np.allclose(closed[-1]["end"], loop[0])

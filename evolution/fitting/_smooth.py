@@ -44,6 +44,9 @@ _POWER = 4
 #: further: the minimax step after it lowered the largest distance by a third at most.
 _HOPELESS = 2.0
 
+#: A loop's seam turning by G1_JUMP weighs as much as a point this many tol off.
+_SEAM = 20.0
+
 #: Evaluations per parameter a least-squares stage may take.
 _EVALUATIONS = 30
 
@@ -152,10 +155,26 @@ def _pieces(joints, tangents, curvatures, firsts, lasts) -> list[dict]:
     return out
 
 
+def _end_tangent(joints, tangents, d_joints=None, d_tangents=None):
+    """The unit tangent ``(2,)`` at a chain's end (its last start tangent reflected in its
+    last chord), with its derivative ``(2, m)`` where the chain's are given."""
+    t, c = tangents[-1], joints[-1] - joints[-2]
+    cc = max(float(c @ c), 1e-300)
+    along = float(t @ c) / cc
+    end = 2.0 * along * c - t
+    if d_joints is None:
+        return end
+    dt, dc = d_tangents[-1], d_joints[-1] - d_joints[-2]
+    d_along = (c @ dt + t @ dc) / cc - along * (2.0 * c @ dc) / cc
+    return end, 2.0 * (np.outer(c, d_along) + along * dc) - dt
+
+
 def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius: float,
-                    chord_error: Callable | None) -> list[dict] | None:
+                    chord_error: Callable | None, closed: bool = False) -> list[dict] | None:
     """A G1 chain of as many pieces as ``pieces`` (a stretch of a weld of ``pts``, with
-    ``first``/``last`` vertex indices), within ``tol`` both ways, or None."""
+    ``first``/``last`` vertex indices), within ``tol`` both ways, or None; ``closed``: the
+    stretch is a whole loop, G1 through its seam as well (the sine of the seam's turn a
+    residual that weighs ``_SEAM`` as much as a point ``tol`` off)."""
     count = len(pieces)
     firsts = [p["first"] for p in pieces]
     lasts = [p["last"] for p in pieces]
@@ -171,7 +190,10 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
 
     def residuals(power):
         def f(x):
-            d = _distances(*_chain(x, start, end, count), samples, owner) / tol
+            joints, tangents, curvatures = _chain(x, start, end, count)
+            d = _distances(joints, tangents, curvatures, samples, owner) / tol
+            if closed:
+                d = np.append(d, _SEAM / G1_JUMP * _cross(tangents[0], _end_tangent(joints, tangents)))
             return d if power == 1 else np.sign(d) * np.abs(d) ** power
         return f
 
@@ -180,6 +202,13 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
             joints, tangents, curvatures, *derivatives = _chain_derivatives(x, start, end, count)
             d, dd = _distances(joints, tangents, curvatures, samples, owner, derivatives)
             d, dd = d / tol, dd / tol
+            if closed:
+                d_joints, d_tangents, _ = derivatives
+                t_end, dt_end = _end_tangent(joints, tangents, d_joints, d_tangents)
+                t0, dt0 = tangents[0], d_tangents[0]
+                seam = dt0[0] * t_end[1] - dt0[1] * t_end[0] + t0[0] * dt_end[1] - t0[1] * dt_end[0]
+                d = np.append(d, _SEAM / G1_JUMP * _cross(t0, t_end))
+                dd = np.vstack([dd, _SEAM / G1_JUMP * seam])
             return dd if power == 1 else (power * np.abs(d) ** (power - 1))[:, None] * dd
         return jac
     try:
@@ -195,7 +224,10 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
         return None
     if not np.isfinite(x).all():
         return None
-    chain = _pieces(*_chain(x, start, end, count), firsts, lasts)
+    joints, tangents, curvatures = _chain(x, start, end, count)
+    if closed and float(tangents[0] @ _end_tangent(joints, tangents)) < math.cos(G1_JUMP):
+        return None
+    chain = _pieces(joints, tangents, curvatures, firsts, lasts)
     # An arc flatter than max_radius that turns by less than G1_JUMP / 2 either end is
     # written as its chord: the joints stay G1 (a line where the fit found a near-line).
     chain = [dict(kind="line", start=p["start"], end=p["end"], first=p["first"], last=p["last"])
@@ -212,7 +244,8 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
 
 
 def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float = CORNER_ANGLE,
-                  max_radius: float = math.inf, chord_error: Callable | None = None) -> list[dict]:
+                  max_radius: float = math.inf, chord_error: Callable | None = None,
+                  closed: bool = False) -> list[dict]:
     """A weld of :func:`weld_polyline` with tangent-continuous joints wherever its
     stretches between corners allow (see the module docstring).
 
@@ -222,6 +255,8 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
         tol: the largest distance, both ways, of a replaced stretch from its moves.
         corner_angle: joints turning by more are corners, left as they are.
         max_radius, chord_error: the limits of :func:`weld_polyline`.
+        closed: the polyline ends where it began (a loop): where none of its joints and
+            not its seam is a corner, the whole chain is tried G1 through the seam too.
 
     Returns:
         As many pieces, each with ``first``, ``last`` and ``deviation`` (its stretch's,
@@ -231,6 +266,13 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
     if len(pieces) < 2:
         return list(pieces)
     turns = joint_turns(pieces)
+    if closed:
+        seam = joint_turns([pieces[-1], pieces[0]])[0]
+        if (turns <= corner_angle).all() and seam <= corner_angle and \
+                (np.append(turns, seam) >= G1_JUMP).any():
+            loop = _smooth_stretch(pieces, pts, tol, max_radius, chord_error, closed=True)
+            if loop is not None:
+                return loop
     cuts = [0] + [k + 1 for k in np.nonzero(turns > corner_angle)[0]] + [len(pieces)]
     out = []
     while cuts[1:]:

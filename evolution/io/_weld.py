@@ -337,23 +337,25 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     boxes = _layer_boxes(program)
     vertices = [p.points.numpy() for p in program.paths]
     welds: list[PathWeld] = []
+    # A path that ends where it began is a loop: its G0 weld is smoothed through the seam
+    # too, and a G1 fit is tried both open and closed.  The closed fit is smooth through
+    # the seam unless the data turn there (a circle is one arc, not three on one circle);
+    # the open one has a joint at the path's start for free, where the closed one must
+    # be cut (one piece more) unless a joint falls there.
+    rounding = math.sqrt(2) * 10.0 ** -digits
+    loops = [len(pts) > 4 and float(np.hypot(*(pts[-1] - pts[0]))) <= rounding for pts in vertices]
     g0: list = [None] * len(vertices)
     lines = [path.last_line - path.first_line + 1 for path in program.paths]   # lines replaced
     welded = [i for i, moves in enumerate(lines) if moves >= 2]
     for i, pieces in zip(welded, fit_many(_weld_g0, [vertices[i] for i in welded], workers=workers,
-                                          progress=False, each=[{"moves": lines[i]} for i in welded],
+                                          progress=False,
+                                          each=[{"moves": lines[i], "loop": loops[i]} for i in welded],
                                           tol=inner, max_radius=max_radius,
                                           mm_per_arc_segment=mm_per_arc_segment,
                                           min_arc_segments=min_arc_segments)):
         if isinstance(pieces, BaseException):
             raise pieces
         g0[i] = pieces
-    # A path that ends where it began is a loop: it is fitted both open and closed.  The
-    # closed fit is smooth through the seam unless the data turn there (a circle is one
-    # arc, not three on one circle); the open one has a joint at the path's start for
-    # free, where the closed one must be cut (one piece more) unless a joint falls there.
-    rounding = math.sqrt(2) * 10.0 ** -digits
-    loops = [len(pts) > 4 and float(np.hypot(*(pts[-1] - pts[0]))) <= rounding for pts in vertices]
     fitted = [None] * len(vertices)
     fitted_closed = [None] * len(vertices)
     if fit is not None:
@@ -423,7 +425,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                       program)
 
 
-def _weld_g0(points: np.ndarray, *, tol: float, moves: int, max_radius: float,
+def _weld_g0(points: np.ndarray, *, tol: float, moves: int, loop: bool, max_radius: float,
              mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list | None:
     """A path's G0 weld (:func:`weld_polyline`, then :func:`smooth_joints`), or None
     where it would not replace its ``moves`` lines by fewer; a module function, so that
@@ -431,7 +433,8 @@ def _weld_g0(points: np.ndarray, *, tol: float, moves: int, max_radius: float,
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
     pieces = weld_polyline(points, tol, max_radius=max_radius, chord_error=chord_error)
     if len(pieces) < moves:
-        pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error)
+        pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error,
+                               closed=loop)
     return pieces if len(pieces) < moves else None
 
 
