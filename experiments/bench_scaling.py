@@ -170,7 +170,7 @@ def _paths_case(size: str) -> dict:
         for seed in range(9):
             path = slicer_arc_chain(PATH_POINTS, seed=seed)
             started = time.perf_counter()
-            result = arcsplines.fit(path, tol=TOL, warn=False)
+            arcsplines.fit(path, tol=TOL, warn=False)
             times.append(time.perf_counter() - started)
         return dict(seconds=float(np.median(times)), paths=1, seconds_all=times,
                     peak_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20)

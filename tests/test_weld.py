@@ -678,19 +678,28 @@ def test_the_g1_fit_is_tried_only_where_the_g0_weld_leaves_kinks():
     assert report.fits[1] is not None and len(calls) == 1
 
 
-def test_a_stadium_loop_is_welded_g1_its_flattest_arcs_written_as_lines():
-    # Half circles of radius 18.6 joined by straight sides, sampled as a perimeter (the
-    # brace print's loops): the G1 chain the smoothing finds has near-lines for sides,
-    # some flatter than max_radius; those are written as lines, and every joint, the
-    # seam too, is G1 (it was four kinks while such a chain was refused).
-    r, side = 18.6, 30.0
+def _stadium(start: str, r: float = 18.6, side: float = 30.0) -> np.ndarray:
+    """A loop of two half circles of radius ``r`` joined by straight sides, sampled as a
+    perimeter (40 points a half circle, 11 moves a side), starting in the middle of its
+    bottom side or 13 points into a half circle; its first point repeated at the end."""
     phi = np.linspace(-np.pi / 2, np.pi / 2, 40)
     right = np.stack([side + r * np.cos(phi), r * np.sin(phi)], 1)
     left = np.stack([-r * np.cos(phi), -r * np.sin(phi)], 1)
     top = np.stack([np.linspace(side, 0, 12)[1:-1], np.full(10, r)], 1)
     bottom = np.stack([np.linspace(0, side, 12)[1:-1], np.full(10, -r)], 1)
-    loop = np.concatenate([bottom[5:], right, top, left, bottom[:5]])
-    loop = np.concatenate([loop, loop[:1]]) + 100.0
+    if start == "bottom":
+        loop = np.concatenate([bottom[5:], right, top, left, bottom[:5]])
+    else:
+        loop = np.concatenate([right[13:], top, left, bottom, right[:13]])
+    return np.concatenate([loop, loop[:1]]) + 100.0
+
+
+def test_a_stadium_loop_is_welded_g1_its_flattest_arcs_written_as_lines():
+    # Half circles of radius 18.6 joined by straight sides, sampled as a perimeter (the
+    # brace print's loops): the G1 chain the smoothing finds has near-lines for sides,
+    # some flatter than max_radius; those are written as lines, and every joint, the
+    # seam too, is G1 (it was four kinks while such a chain was refused).
+    loop = _stadium(start="bottom")
     text = _gcode([loop])
     report = evolution.weld_gcode(text, tol=TOL)
     _check_program(text, report.text, TOL)
@@ -705,14 +714,7 @@ def test_a_loop_is_smoothed_through_its_seam():
     # chain from its start, no G1 chain of as many pieces holds it (its seam is free and
     # one joint stays kinked); smoothed closed, every joint and the seam are G1.
     from evolution.fitting import smooth_joints, weld_polyline
-    r, side = 18.6, 30.0
-    phi = np.linspace(-np.pi / 2, np.pi / 2, 40)
-    right = np.stack([side + r * np.cos(phi), r * np.sin(phi)], 1)
-    left = np.stack([-r * np.cos(phi), -r * np.sin(phi)], 1)
-    top = np.stack([np.linspace(side, 0, 12)[1:-1], np.full(10, r)], 1)
-    bottom = np.stack([np.linspace(0, side, 12)[1:-1], np.full(10, -r)], 1)
-    loop = np.concatenate([right[13:], top, left, bottom, right[:13]])
-    loop = np.round(np.concatenate([loop, loop[:1]]) + 100.0, 3)
+    loop = np.round(_stadium(start="arc"), 3)
     pieces = weld_polyline(loop, TOL, max_radius=9999.0)
     opened = smooth_joints(pieces, loop, TOL, max_radius=9999.0)
     closed = smooth_joints(pieces, loop, TOL, max_radius=9999.0, closed=True)
