@@ -400,6 +400,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             ok, deviation, why = _admissible(pieces, pts, tol, max_radius, chord_error, box)
             if not ok:
                 failures.append(f"{kind}: {why}")
+            elif len(pieces) >= moves:
+                failures.append(f"{kind}: no fewer moves")
             elif best is None or len(pieces) < len(best[1]):
                 best = (kind, pieces, deviation, result)
         if best is None:
