@@ -663,19 +663,28 @@ def test_slicer_dialects_are_read_and_welded(feature_line, feature, relative_e, 
     assert feature_line in report.text.splitlines()
 
 
-def test_the_g1_fit_is_tried_only_where_the_g0_weld_leaves_kinks():
+def test_the_g1_fit_is_tried_only_on_the_kinked_stretches_of_the_g0_weld():
     # A G1 chain of arcs comes out of the G0 weld with G1 joints (smooth_joints): no fit
-    # is spent on it.  The lobe keeps kinks G0: it is fitted.
+    # is spent on it.  The lobe's weld keeps kinks: each stretch between its corners that
+    # holds one is fitted alone, on its own vertices.
+    from evolution.io._weld import _kinked_stretches
     smooth = _g1_chain_samples()
     lobe = _csv("small_feature_lobe.csv")
     calls = []
 
     def counting_fit(points, **options):
-        calls.append(len(points))
+        calls.append(np.asarray(points))
         return arcsplines.fit(points, **options)
+    g0 = evolution.weld_gcode(_gcode([smooth, lobe]), tol=TOL)
     report = evolution.weld_gcode(_gcode([smooth, lobe]), tol=TOL, fit=counting_fit, workers=1)
-    assert report.paths[0].kinks == 0 and report.fits[0] is None
-    assert report.fits[1] is not None and len(calls) == 1
+    _check_program(_gcode([smooth, lobe]), report.text, TOL)
+    assert g0.paths[0].kinks == 0 and report.fits[0] is None
+    stretches = _kinked_stretches(g0.paths[1].pieces)
+    assert len(calls) == len(stretches) > 0
+    for points, (a, b, first, last) in zip(sorted(calls, key=lambda p: p[0, 0]),
+                                            sorted(stretches, key=lambda s: lobe[s[2], 0])):
+        assert np.allclose(points[0], lobe[first]) and np.allclose(points[-1], lobe[last])
+    assert report.kinks <= g0.kinks and report.moves_out <= g0.moves_out
 
 
 def _stadium(start: str, r: float = 18.6, side: float = 30.0) -> np.ndarray:

@@ -93,8 +93,9 @@ class PathWeld:
 class WeldReport:
     """The result of :func:`weld_gcode`: one :class:`PathWeld` per tool path, the written
     program's ``text``, bytes in and out, the seconds it took, ``fits``: each path's G1
-    :class:`~evolution.FitResult` where one was tried (else None, or the exception), and
-    the ``program`` as read."""
+    :class:`~evolution.FitResult` where one was tried (else None, or the exception; for a
+    path written with G1 fits of its kinked stretches spliced into its G0 weld, the list
+    of their results), and the ``program`` as read."""
 
     paths: list[PathWeld]
     text: str = field(repr=False)
@@ -358,22 +359,37 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         g0[i] = pieces
     fitted = [None] * len(vertices)
     fitted_closed = [None] * len(vertices)
+    stretch_fits: list[list] = [[] for _ in vertices]
     if fit is not None:
         # Only where the G0 weld leaves joints that are neither G1 nor corners, or welds
         # nothing: a G1 fit is taken only with no more moves, and on the shared prints it
         # never needed fewer than the G0 weld (brace layers 1-3 and bee: none of 122
         # paths), so elsewhere it would cost a fit to tie.
+        # Where the G0 weld has pieces, only its kinked stretches (between corners) are
+        # fitted, each on its own vertices: the fits are small, and a stretch's G1 fit
+        # that holds it replaces its G0 pieces wherever it needs no more of them.  A loop
+        # is fitted closed as a whole as well.
         wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3 and
                   (g0[i] is None or _kinks(g0[i], loops[i]) > 0)]
-        jobs = [(i, False) for i in wanted] + [(i, True) for i in wanted if loops[i]]
+        jobs = []                                   # (path, closed, vertex range or None)
+        for i in wanted:
+            if g0[i] is None:
+                jobs.append((i, False, None))
+            else:
+                jobs += [(i, False, span) for span in _kinked_stretches(g0[i])]
+            if loops[i]:
+                jobs.append((i, True, None))
         if jobs:
-            sets = [densify(torch.from_numpy(vertices[i]), FIT_SPACING * tol)[:-1 if closed else None]
-                    for i, closed in jobs]
+            sets = [densify(torch.from_numpy(vertices[i] if span is None else vertices[i][span[2]:span[3] + 1]),
+                            FIT_SPACING * tol)[:-1 if closed else None] for i, closed, span in jobs]
             results = fit_many(fit, sets, workers=workers, progress=progress, tol=0.97 * inner,
-                               warn=False, each=[{"closed": closed} for _, closed in jobs],
+                               warn=False, each=[{"closed": closed} for _, closed, _ in jobs],
                                **(fit_options or {}))
-            for (i, closed), result in zip(jobs, results):
-                (fitted_closed if closed else fitted)[i] = result
+            for (i, closed, span), result in zip(jobs, results):
+                if span is not None:
+                    stretch_fits[i].append((span, result))
+                else:
+                    (fitted_closed if closed else fitted)[i] = result
     chosen = []
     for index, (path, pts) in enumerate(zip(program.paths, vertices)):
         moves = path.last_line - path.first_line + 1
@@ -381,19 +397,26 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         weld = PathWeld(index, path.feature, "kept", "", moves, moves, 0, 0.0)
         candidates, failures = [], []
         for closed, result in ((True, fitted_closed[index]), (False, fitted[index])):
-            if isinstance(result, BaseException):
-                failures.append(f"fit failed: {type(result).__name__}")
-            elif result is not None and not result.converged:
-                failures.append(f"G1 fit {result.reason}")
-            elif result is not None:
-                # Arcs flatter than the firmware's limit are their chords (then measured).
-                pieces = [dict(kind="line", start=p["start"], end=p["end"])
-                          if p["kind"] == "arc" and not float(p["radius"]) <= max_radius else p
-                          for p in _numpy_pieces(result.pieces())]
+            pieces = _fitted_pieces(result, failures, max_radius)
+            if pieces is not None:
                 if closed:
                     pieces = _rotated(pieces, pts[0], 1e-3 * tol)
                 candidates.append(("g1", _snapped(pieces, pts[0], pts[-1]), result))
         if g0[index] is not None:
+            spliced, used = list(g0[index]), []
+            for (a, b, first, last), result in sorted(stretch_fits[index], key=lambda job: -job[0][0]):
+                pieces = _fitted_pieces(result, failures, max_radius)
+                if pieces is None:
+                    continue
+                pieces = _snapped(pieces, pts[first], pts[last])
+                ok, deviation, why = _admissible(pieces, pts[first:last + 1], tol, max_radius, chord_error, box)
+                if not ok or len(pieces) > b - a:
+                    failures.append(f"g1 stretch: {why or 'more pieces'}")
+                    continue
+                spliced[a:b] = [dict(p, deviation=deviation) for p in pieces]
+                used.append(result)
+            if used:
+                candidates.append(("g1", spliced, used))
             candidates.append(("g0", g0[index], None))
         best = None
         for kind, pieces, result in candidates:
@@ -438,6 +461,35 @@ def _weld_g0(points: np.ndarray, *, tol: float, moves: int, loop: bool, max_radi
         pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error,
                                closed=loop)
     return pieces if len(pieces) < moves else None
+
+
+def _fitted_pieces(result, failures: list, max_radius: float) -> list | None:
+    """A G1 fit's pieces as planar numpy dicts (arcs flatter than the firmware's limit as
+    their chords, measured later), or None with why in ``failures``."""
+    if result is None:
+        return None
+    if isinstance(result, BaseException):
+        failures.append(f"fit failed: {type(result).__name__}")
+        return None
+    if not result.converged:
+        failures.append(f"G1 fit {result.reason}")
+        return None
+    return [dict(kind="line", start=p["start"], end=p["end"])
+            if p["kind"] == "arc" and not float(p["radius"]) <= max_radius else p
+            for p in _numpy_pieces(result.pieces())]
+
+
+def _kinked_stretches(pieces: list[dict]) -> list[tuple[int, int, int, int]]:
+    """The stretches of a weld between its corners that hold a kink: ``(a, b, first,
+    last)``, pieces ``a .. b − 1`` joining vertices ``first .. last``."""
+    turns = joint_turns(pieces)
+    cuts = [0] + [k + 1 for k in np.flatnonzero(turns > CORNER_ANGLE)] + [len(pieces)]
+    out = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        inner = turns[a:b - 1]
+        if ((inner >= G1_JUMP) & (inner <= CORNER_ANGLE)).any():
+            out.append((a, b, pieces[a]["first"], pieces[b - 1]["last"]))
+    return out
 
 
 def _kinks(pieces: list[dict], loop: bool = False) -> int:
