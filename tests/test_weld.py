@@ -101,6 +101,24 @@ def test_real_paths_are_held_both_ways(name):
     assert bound[0] >= there - 1e-9 and bound[1] >= back - 1e-9
 
 
+@pytest.mark.parametrize("shift", [0.5, 0.8, 0.95, 1.1])
+def test_the_both_ways_bound_is_tight_where_it_is_refined(shift):
+    # The weld of the lobe moved by shift × tol: both distances come near or past tol,
+    # where the bound is refined; it must bound the brute-force distances from above,
+    # and within tol / 16 of them.
+    pts = _csv("small_feature_lobe.csv")[:, :2]
+    moved = []
+    for p in weld_polyline(pts, TOL):
+        q = dict(p, start=p["start"] + [shift * TOL, 0.0], end=p["end"] + [shift * TOL, 0.0])
+        if p["kind"] == "arc":
+            q["centre"] = p["centre"] + [shift * TOL, 0.0]
+        moved.append(q)
+    there, back = both_ways(moved, pts)
+    bound = deviation_both_ways(moved, pts, TOL)
+    assert bound[0] >= there - 1e-9 and bound[1] >= back - 1e-9
+    assert bound[0] <= there + TOL / 16 and bound[1] <= back + TOL / 16
+
+
 def test_zigzag_hairpins_are_corners_between_lines():
     pts = _csv("zigzag_hairpins.csv")
     pieces = weld_polyline(pts, TOL)
@@ -732,3 +750,24 @@ def test_a_loop_is_smoothed_through_its_seam():
     assert _tangent_jumps(opened).max() >= 1e-3
     assert max(p["deviation"] for p in closed) <= TOL
     assert np.allclose(closed[0]["start"], loop[0]) and np.allclose(closed[-1]["end"], loop[0])
+
+
+def test_the_command_line_saves_the_g1_fits_it_wrote_as_json(tmp_path):
+    import json
+
+    # The perimeter's weld gets G1 fits of some of its stretches spliced in.
+    source = tmp_path / "perimeter.gcode"
+    source.write_text(_gcode([_csv("perimeter_with_corners.csv")]))
+    out = tmp_path / "perimeter.json"
+    assert arcsplines._files.main(["fit", str(source), "-q", "-o", str(out), "--workers", "1"]) == 0
+    body = json.loads(out.read_text())
+    report = evolution.weld_gcode(source, tol=TOL, fit=arcsplines.fit, workers=1)
+    written = [r for w, f in zip(report.paths, report.fits) if w.kind == "g1"
+               for r in (f if isinstance(f, list) else [f])]
+    assert len(body["curves"]) == len(written) > 0 and body["inputs"] == [0] * len(written)
+    _check_program(source.read_text(), report.text, TOL)
+    g0 = evolution.weld_gcode(source, tol=TOL)
+    assert report.paths[0].kind == "g1" and report.paths[0].moves_out < g0.paths[0].moves_out
+    assert report.paths[0].deviation <= TOL
+    curves = arcsplines.load(out)
+    assert all(isinstance(c, torch.nn.Module) for c in (curves if isinstance(curves, list) else [curves]))

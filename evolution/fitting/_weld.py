@@ -538,18 +538,26 @@ def _points_at(arrays: dict, piece: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.where(arrays["arc"][piece, None], on_arc, on_line)
 
 
+def _sampled(arrays: dict, step: float):
+    """Samples ``(S, 2)`` of pieces (:func:`_piece_arrays`) at most ``step`` apart, ends
+    included; the largest sagitta of their chords; the piece ``(S,)`` of each sample and
+    how far along it ``(S,)``, as a fraction of its length."""
+    counts = np.maximum(1, np.ceil(arrays["length"] / step)).astype(np.int64)
+    piece = np.repeat(np.arange(len(counts)), counts + 1)
+    offsets = np.cumsum(counts + 1) - (counts + 1)
+    u = (np.arange(len(piece)) - offsets[piece]) / counts[piece]
+    samples = _points_at(arrays, piece, u)
+    samples[offsets], samples[offsets + counts] = arrays["start"], arrays["end"]
+    radius, sweep = arrays["radius"], arrays["sweep"]
+    sagitta = float(np.where(arrays["arc"], radius * (1 - np.cos(sweep / counts / 2)), 0.0).max(initial=0.0))
+    return samples, sagitta, piece, u
+
+
 def sample_pieces(pieces: Sequence[dict], step: float) -> tuple[np.ndarray, float]:
     """Points ``(S, 2)`` along planar pieces no farther than ``step`` apart (each piece's
     ends included), and how far the chords between them may lie inside an arc (the
     largest sagitta)."""
-    arrays = _piece_arrays(pieces)
-    counts = np.maximum(1, np.ceil(arrays["length"] / step)).astype(np.int64)
-    piece = np.repeat(np.arange(len(pieces)), counts + 1)
-    offsets = np.cumsum(counts + 1) - (counts + 1)
-    samples = _points_at(arrays, piece, (np.arange(len(piece)) - offsets[piece]) / counts[piece])
-    samples[offsets], samples[offsets + counts] = arrays["start"], arrays["end"]
-    radius, sweep = arrays["radius"], arrays["sweep"]
-    sagitta = float(np.where(arrays["arc"], radius * (1 - np.cos(sweep / counts / 2)), 0.0).max(initial=0.0))
+    samples, sagitta, _, _ = _sampled(_piece_arrays(pieces), step)
     return samples, sagitta
 
 
@@ -589,28 +597,89 @@ def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[f
     other, both ways, as upper bounds: ``(polyline to pieces, pieces to polyline)``; ``inf``
     where a side strays more than twice ``tol``.
 
-    Both sides are sampled at most ``step`` apart, and each side's samples are measured
-    against the other's (a k-d tree): a sample's distance bounds that of every point
-    within ``step / 2`` of it, the nearest sample of the other side is at most ``step / 2``
-    farther than the side itself, and an arc's chords lie at most their sagitta inside
-    it, so the bound adds ``step`` and the sagitta.  ``step`` is ``tol / 4`` first; where
-    that bound passes ``tol``, both sides are sampled again ``tol / 32`` apart (a bound
-    within ``tol / 32`` of the truth).
+    Both sides are sampled at most ``step = tol / 4`` apart, and each side's samples are
+    measured against the other's (a k-d tree): a sample's distance bounds that of every
+    point within ``step / 2`` of it, the nearest sample of the other side is at most
+    ``step / 2`` farther than the side itself, and an arc's chords lie at most their
+    sagitta inside it, so the bound adds ``step`` and the sagitta.  Where that bound
+    passes ``tol``, the part of the side within ``step / 2`` of the sample is sampled
+    again ``tol / 32`` apart and each point measured exactly against the pieces (or
+    moves) of the other side that can hold its nearest point (those with a sample
+    within the sample's distance and ``2 step``): a bound within ``tol / 64`` of the
+    truth there.
     """
     verts = _np(vertices)
     if len(verts) < 2:
         chain, sagitta = sample_pieces(pieces, tol / 32)
         return float(np.hypot(*(chain - verts[0]).T).max()) + sagitta + tol / 32, 0.0
-    bounds = []
-    for step in (tol / 4, tol / 32):
-        chain, sagitta = sample_pieces(pieces, step)
-        line = _edge_samples(verts, step)
-        # Beyond twice the tolerance only "too far" matters (inf), and a k-d tree's
-        # search for a far point's nearest neighbour along a thin curve is slow.
-        reach = 2 * tol + step
-        to_pieces = cKDTree(chain).query(line, distance_upper_bound=reach)[0] + step + sagitta
-        to_line = cKDTree(line).query(chain, distance_upper_bound=reach)[0] + step
-        bounds = [float(to_pieces.max()), float(to_line.max())]
-        if max(bounds) <= tol or not np.isfinite(max(bounds)):
-            break
+    step, fine = tol / 4, tol / 32
+    arrays = _piece_arrays(pieces)
+    chain, sagitta, on_piece, along = _sampled(arrays, step)
+    line, on_edge = _edge_samples(verts, step, edges=True)
+    # Beyond twice the tolerance only "too far" matters (inf), and a k-d tree's search for
+    # a far point's nearest neighbour along a thin curve is slow.
+    reach = 2 * tol + step
+    chain_tree, line_tree = cKDTree(chain), cKDTree(line)
+    d_line = chain_tree.query(line, distance_upper_bound=reach)[0]
+    d_chain = line_tree.query(chain, distance_upper_bound=reach)[0]
+    to_pieces, to_line = d_line + step + sagitta, d_chain + step
+    bounds = [float(to_pieces.max()), float(to_line.max())]
+    if not np.isfinite(max(bounds)):
+        return bounds[0], bounds[1]
+    a, b = verts[:-1], verts[1:]
+    edge_length = np.hypot(*(b - a).T)
+    if bounds[0] > tol:
+        # The moves near each sample that passes: points tol / 32 apart along its move.
+        flagged = np.flatnonzero(to_pieces > tol)
+        k = on_edge[flagged]
+        offset = np.arange(-math.ceil(step / 2 / fine), math.ceil(step / 2 / fine) + 1) * fine
+        direction = (b[k] - a[k]) / np.maximum(edge_length[k], 1e-300)[:, None]
+        position = ((line[flagged] - a[k]) * direction).sum(1)
+        s = np.clip(position[:, None] + offset[None], 0.0, edge_length[k][:, None])
+        points = a[k][:, None] + s[..., None] * direction[:, None]                    # (F, O, 2)
+        exact = _nearest_of(points, line[flagged], d_line[flagged] + 2 * step, chain_tree, on_piece,
+                            lambda q, p: _to_pieces(q, arrays, p))
+        bounds[0] = max(float(to_pieces[to_pieces <= tol].max(initial=0.0)), float(exact.max()) + fine / 2)
+    if bounds[1] > tol:
+        flagged = np.flatnonzero(to_line > tol)
+        p = on_piece[flagged]
+        span = step / 2 / np.maximum(arrays["length"][p], 1e-300)
+        offset = np.linspace(-1.0, 1.0, 2 * math.ceil(step / 2 / fine) + 1)
+        u = np.clip(along[flagged][:, None] + span[:, None] * offset[None], 0.0, 1.0)
+        points = _points_at(arrays, np.repeat(p, u.shape[1]), u.reshape(-1)).reshape(u.shape + (2,))
+        exact = _nearest_of(points, chain[flagged], d_chain[flagged] + 2 * step, line_tree, on_edge,
+                            lambda q, e: _to_segments(q, a[e], b[e]))
+        bounds[1] = max(float(to_line[to_line <= tol].max(initial=0.0)), float(exact.max()) + fine / 2)
     return bounds[0], bounds[1]
+
+
+def _nearest_of(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, tree, owner: np.ndarray,
+                distance: Callable) -> np.ndarray:
+    """The distance ``(F, O)`` of each point ``points (F, O, 2)`` to the nearest of the
+    elements (pieces, moves) that own a sample of ``tree`` within ``radius (F,)`` of its
+    group's ``centres (F, 2)``; ``distance(points (N, 2), elements (N,)) -> (N,)``."""
+    groups, elements = [], []
+    for f, found in enumerate(tree.query_ball_point(centres, radius)):
+        candidates = np.unique(owner[found])
+        groups.append(np.full(len(candidates), f))
+        elements.append(candidates)
+    group, element = np.concatenate(groups), np.concatenate(elements)
+    count = points.shape[1]
+    d = distance(points[group].reshape(-1, 2), np.repeat(element, count)).reshape(-1, count)
+    out = np.full(points.shape[:2], np.inf)
+    np.minimum.at(out, group, d)
+    return out
+
+
+def _to_pieces(points: np.ndarray, arrays: dict, piece: np.ndarray) -> np.ndarray:
+    """Exact distances ``(N,)`` of points ``(N, 2)`` from the pieces ``piece (N,)``: to an
+    arc's circle where the point's angle lies within its sweep, else to its nearer end."""
+    start, end = arrays["start"][piece], arrays["end"][piece]
+    line = _to_segments(points, start, end)
+    rel = points - arrays["centre"][piece]
+    turned = np.mod(arrays["sense"][piece] * (np.arctan2(rel[:, 1], rel[:, 0]) - arrays["angle"][piece]),
+                    2 * math.pi)
+    ends = np.minimum(np.hypot(*(points - start).T), np.hypot(*(points - end).T))
+    circle = np.abs(np.hypot(*rel.T) - arrays["radius"][piece])
+    arc = np.where(turned <= arrays["sweep"][piece], circle, ends)
+    return np.where(arrays["arc"][piece], arc, line)

@@ -240,11 +240,11 @@ def _weld_command(args, source: Path, name: str, fit: Callable, options: dict, t
         elif suffix == "dxf":
             write_dxf(out, drawn, data=polylines, z=[path.z for path in program.paths])
         elif suffix == "json":
-            g1 = [i for i, w in enumerate(report.paths) if w.kind == "g1"]
-            results = report.fits
-            save_curves([results[i].curve for i in g1], out, tolerance=tol,
-                        max_errors=[results[i].max_error for i in g1],
-                        converged=[results[i].converged for i in g1], inputs=g1)
+            # The G1 fits written: a loop's closed fit, or the fits of a path's stretches.
+            g1 = [(i, r) for i, w in enumerate(report.paths) if w.kind == "g1"
+                  for r in (report.fits[i] if isinstance(report.fits[i], list) else [report.fits[i]])]
+            save_curves([r.curve for _, r in g1], out, tolerance=tol, max_errors=[r.max_error for _, r in g1],
+                        converged=[r.converged for _, r in g1], inputs=[i for i, _ in g1])
         elif suffix == "png":
             _plot_pieces(Path(out), drawn, polylines)
     if args.plot:

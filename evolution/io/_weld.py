@@ -8,9 +8,10 @@ path, and writes the program back with every other line as it was.  Each path ge
   joints then made tangent-continuous wherever the path does not turn there and as many
   pieces still hold it (:func:`evolution.fitting.smooth_joints`);
 - where a family's ``fit`` is given and the G0 weld leaves a joint that is neither G1
-  nor a corner, the G1 fit of the path (corners where the path turns, tangent-continuous
-  elsewhere), taken where it is checked within the tolerance both ways and needs no more
-  moves than the G0 welding;
+  nor a corner, G1 fits (corners where the path turns, tangent-continuous elsewhere) of
+  each stretch between corners that holds one, spliced in where a fit is checked within
+  the tolerance both ways against its stretch and needs no more pieces, and of a loop as
+  a whole, closed, taken where it is checked and needs no more moves;
 - its original moves where neither would make them fewer.
 
 Nothing is written unchecked: every piece is measured against its own path both ways
@@ -93,9 +94,9 @@ class PathWeld:
 class WeldReport:
     """The result of :func:`weld_gcode`: one :class:`PathWeld` per tool path, the written
     program's ``text``, bytes in and out, the seconds it took, ``fits``: each path's G1
-    :class:`~evolution.FitResult` where one was tried (else None, or the exception; for a
-    path written with G1 fits of its kinked stretches spliced into its G0 weld, the list
-    of their results), and the ``program`` as read."""
+    fits, None where none was tried: the :class:`~evolution.FitResult` of a loop's closed
+    fit (or the exception it raised) where that was tried and, unless it was written,
+    the list of the results of its kinked stretches' fits; and the ``program`` as read."""
 
     paths: list[PathWeld]
     text: str = field(repr=False)
@@ -361,22 +362,20 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     fitted_closed = [None] * len(vertices)
     stretch_fits: list[list] = [[] for _ in vertices]
     if fit is not None:
-        # Only where the G0 weld leaves joints that are neither G1 nor corners, or welds
-        # nothing: a G1 fit is taken only with no more moves, and on the shared prints it
-        # never needed fewer than the G0 weld (brace layers 1-3 and bee: none of 122
-        # paths), so elsewhere it would cost a fit to tie.
+        # Only where the G0 weld leaves joints that are neither G1 nor corners: a G1 fit
+        # is taken only with no more moves, and on the shared prints it never needed
+        # fewer than the G0 weld (brace layers 1-3 and bee: none of 122 paths), nor made
+        # fewer moves of a path the G0 weld could not shorten (bee's zig-zags, cubhelix:
+        # none of 79; a zig-zag's fit took 3-6 s), so elsewhere it would cost a fit to tie.
         # Where the G0 weld has pieces, only its kinked stretches (between corners) are
         # fitted, each on its own vertices: the fits are small, and a stretch's G1 fit
         # that holds it replaces its G0 pieces wherever it needs no more of them.  A loop
         # is fitted closed as a whole as well.
-        wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3 and
-                  (g0[i] is None or _kinks(g0[i], loops[i]) > 0)]
+        wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3 and g0[i] is not None and
+                  _kinks(g0[i], loops[i]) > 0]
         jobs = []                                   # (path, closed, vertex range or None)
         for i in wanted:
-            if g0[i] is None:
-                jobs.append((i, False, None))
-            else:
-                jobs += [(i, False, span) for span in _kinked_stretches(g0[i])]
+            jobs += [(i, False, span) for span in _kinked_stretches(g0[i])]
             if loops[i]:
                 jobs.append((i, True, None))
         if jobs:
@@ -396,12 +395,10 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         box = boxes[path.z]
         weld = PathWeld(index, path.feature, "kept", "", moves, moves, 0, 0.0)
         candidates, failures = [], []
-        for closed, result in ((True, fitted_closed[index]), (False, fitted[index])):
-            pieces = _fitted_pieces(result, failures, max_radius)
-            if pieces is not None:
-                if closed:
-                    pieces = _rotated(pieces, pts[0], 1e-3 * tol)
-                candidates.append(("g1", _snapped(pieces, pts[0], pts[-1]), result))
+        pieces = _fitted_pieces(fitted_closed[index], failures, max_radius)
+        if pieces is not None:
+            pieces = _rotated(pieces, pts[0], 1e-3 * tol)
+            candidates.append(("g1", _snapped(pieces, pts[0], pts[-1]), fitted_closed[index]))
         if g0[index] is not None:
             spliced, used = list(g0[index]), []
             for (a, b, first, last), result in sorted(stretch_fits[index], key=lambda job: -job[0][0]):
@@ -409,7 +406,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                 if pieces is None:
                     continue
                 pieces = _snapped(pieces, pts[first], pts[last])
-                ok, deviation, why = _admissible(pieces, pts[first:last + 1], tol, max_radius, chord_error, box)
+                ok, deviation, why = _admissible(pieces, pts[first:last + 1], inner, max_radius, chord_error, box)
                 if not ok or len(pieces) > b - a:
                     failures.append(f"g1 stretch: {why or 'more pieces'}")
                     continue
@@ -420,13 +417,15 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             candidates.append(("g0", g0[index], None))
         best = None
         for kind, pieces, result in candidates:
-            ok, deviation, why = _admissible(pieces, pts, tol, max_radius, chord_error, box)
+            ok, deviation, why = _admissible(pieces, pts, inner, max_radius, chord_error, box)
             if not ok:
                 failures.append(f"{kind}: {why}")
             elif len(pieces) >= moves:
                 failures.append(f"{kind}: no fewer moves")
             elif best is None or len(pieces) < len(best[1]):
                 best = (kind, pieces, deviation, result)
+        # What was tried: the closed fit, else the stretches' fits; what was taken, if G1.
+        fitted[index] = fitted_closed[index] or [r for _, r in stretch_fits[index]] or None
         if best is None:
             weld.reason = failures[0] if failures else ("one move" if moves < 2 else "no fewer moves")
             chosen.append(None)
@@ -434,10 +433,12 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             kind, pieces, deviation, result = best
             if kind == "g1":
                 fitted[index] = result
-            elif fit is not None and moves > 2:
+            elif fitted[index] is not None:
                 g1_failed = [f for f in failures if not f.startswith("g0")]
                 weld.reason = g1_failed[0] if g1_failed else "fewer moves G0"
-            weld.kind, weld.pieces, weld.deviation = kind, pieces, deviation
+            # Measured before the writer rounds to the printed digits: their rounding is
+            # what the tolerance kept back (tol - inner), and the report adds it.
+            weld.kind, weld.pieces, weld.deviation = kind, pieces, deviation + (tol - inner)
             weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
             weld.kinks = _kinks(pieces, loops[index])
             chosen.append(pieces)
