@@ -195,6 +195,12 @@ def test_bench_scaling_quick_writes_its_table(tmp_path):
         assert "failed" not in row, (key, row)
         assert row["seconds"] > 0 and row["peak_gib"] > 0
     assert table["points:500"]["reference_segments"] == table["points:500"]["segments"]
+    import json
+    paths = json.loads((tmp_path / "bench_scaling" / "bench_scaling.json").read_text())["paths"]
+    for key in ("paths:10", "paths:30"):
+        row = paths["cases"][key]
+        assert row["same_as_one_by_one"] and row["converged"] == row["paths"]
+    assert paths["cases"]["paths:one"]["seconds"] > 0 and paths["slope"] > 0
 
 
 def _noisy_spiral(count: int = 600) -> torch.Tensor:
