@@ -89,10 +89,13 @@ def main(argv=None):
         seconds = time.perf_counter() - started
         print(f"$ arcsplines {shlex.join(argv_)}\n  exit {status}, {seconds:.1f} s")
         saved = json.loads(Path(next(a for a in argv_ if a.endswith(".json"))).read_text())
-        table[Path(argv_[1]).name] = dict(exit=status, seconds=round(seconds, 2),
-                                          curves=len(saved["curves"]),
-                                          pieces=sum(len(c["pieces"]) for c in saved["curves"]),
-                                          max_error=max(saved["max_errors"]), tol=saved["tolerance"],
+        # A welded program's JSON holds every path as written (most of them G0 welds);
+        # a point file's, its curves.
+        written = saved.get("paths", saved["curves"])
+        errors = [p["deviation"] for p in saved["paths"]] if "paths" in saved else saved["max_errors"]
+        table[Path(argv_[1]).name] = dict(exit=status, seconds=round(seconds, 2), curves=len(written),
+                                          pieces=sum(len(c["pieces"]) for c in written),
+                                          max_error=max(errors), tol=saved["tolerance"],
                                           moves_in="", moves_out="", arcs_out="")
     before, after = _moves(source.read_text()), _moves((out / "print_arcs.gcode").read_text())
     table["print.gcode"].update(moves_in=sum(before.values()), moves_out=sum(after.values()),

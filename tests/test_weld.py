@@ -765,6 +765,8 @@ def test_the_command_line_saves_the_g1_fits_it_wrote_as_json(tmp_path):
     written = [r for w, f in zip(report.paths, report.fits) if w.kind == "g1"
                for r in (f if isinstance(f, list) else [f])]
     assert len(body["curves"]) == len(written) > 0 and body["inputs"] == [0] * len(written)
+    (path,) = body["paths"]
+    assert path["kind"] == "g1" and len(path["pieces"]) == report.paths[0].moves_out
     _check_program(source.read_text(), report.text, TOL)
     g0 = evolution.weld_gcode(source, tol=TOL)
     assert report.paths[0].kind == "g1" and report.paths[0].moves_out < g0.paths[0].moves_out

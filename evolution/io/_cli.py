@@ -243,8 +243,11 @@ def _weld_command(args, source: Path, name: str, fit: Callable, options: dict, t
             # The G1 fits written: a loop's closed fit, or the fits of a path's stretches.
             g1 = [(i, r) for i, w in enumerate(report.paths) if w.kind == "g1"
                   for r in (report.fits[i] if isinstance(report.fits[i], list) else [report.fits[i]])]
+            # And every path as written: its kind and pieces (the original moves if kept).
+            welds = [dict(index=w.index, kind=w.kind, feature=w.feature, deviation=w.deviation, pieces=p)
+                     for w, p in zip(report.paths, drawn)]
             save_curves([r.curve for _, r in g1], out, tolerance=tol, max_errors=[r.max_error for _, r in g1],
-                        converged=[r.converged for _, r in g1], inputs=[i for i, _ in g1])
+                        converged=[r.converged for _, r in g1], inputs=[i for i, _ in g1], paths=welds)
         elif suffix == "png":
             _plot_pieces(Path(out), drawn, polylines)
     if args.plot:

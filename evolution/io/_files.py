@@ -181,4 +181,6 @@ def _plain(value):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
     return value
