@@ -555,7 +555,10 @@ def test_weld_gcode_counts_the_joints_left_kinked():
     _check_program(text, report.text, TOL)
     from evolution.fitting import CORNER_ANGLE, G1_JUMP, joint_turns
     (weld,) = report.paths
-    turns = joint_turns(weld.pieces)
+    # Counted as written: ends and centres to the program's 3 decimals.
+    written = [dict(p, **{k: np.round(np.asarray(p[k], float), 3) for k in ("start", "end", "centre") if k in p})
+               for p in weld.pieces]
+    turns = joint_turns(written)
     assert weld.kinks == ((turns >= G1_JUMP) & (turns <= CORNER_ANGLE)).sum()
     raw = joint_turns(weld_polyline(pts, TOL - math.sqrt(2) * 0.5e-3))
     assert weld.kinks < 0.5 * ((raw >= G1_JUMP) & (raw <= CORNER_ANGLE)).sum()

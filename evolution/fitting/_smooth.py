@@ -269,7 +269,7 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
     if closed:
         seam = joint_turns([pieces[-1], pieces[0]])[0]
         if (turns <= corner_angle).all() and seam <= corner_angle and \
-                (np.append(turns, seam) >= G1_JUMP).any():
+                (np.append(turns, seam) >= G1_JUMP / 2).any():
             loop = _smooth_stretch(pieces, pts, tol, max_radius, chord_error, closed=True)
             if loop is not None:
                 return loop
@@ -279,7 +279,10 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
         a, b = cuts[0], cuts[1]
         inner = turns[a:b - 1]
         smooth = None
-        if b - a >= 2 and (inner >= G1_JUMP).any():
+        # Joints above half of G1_JUMP are smoothed too: written to a file's digits, a
+        # joint's tangents move by up to about 0.0007 mm / radius, and one just under
+        # G1_JUMP would come out over it.
+        if b - a >= 2 and (inner >= G1_JUMP / 2).any():
             smooth = _smooth_stretch(pieces[a:b], pts, tol, max_radius, chord_error)
             if smooth is None and b - a >= 3:
                 # Keep the joint that turns most as it is and try the two sides.

@@ -71,8 +71,9 @@ class PathWeld:
         moves_in, moves_out: the path's moves before and after (arcs among them: ``arcs``).
         deviation: the larger of the two distances between what is written and the
             original moves (an upper bound; 0 for a kept path).
-        kinks: joints of what is written (a loop's seam among them) that are neither G1
-            (a tangent jump below :data:`~evolution.fitting.G1_JUMP`) nor corners (above
+        kinks: joints of what is written (to the printed digits; a loop's seam among
+            them) that are neither G1 (a tangent jump below
+            :data:`~evolution.fitting.G1_JUMP`) nor corners (above
             :data:`~evolution.fitting.CORNER_ANGLE`): where no tangent-continuous chain
             of as many pieces holds the tolerance.
         pieces: what is written (``curve.pieces()``-like dicts), None for a kept path.
@@ -440,7 +441,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             # what the tolerance kept back (tol - inner), and the report adds it.
             weld.kind, weld.pieces, weld.deviation = kind, pieces, deviation + (tol - inner)
             weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
-            weld.kinks = _kinks(pieces, loops[index])
+            weld.kinks = _kinks(_as_written(pieces, digits), loops[index])
             chosen.append(pieces)
         welds.append(weld)
     text = write_gcode(None, chosen, program, digits=digits)
@@ -490,6 +491,19 @@ def _kinked_stretches(pieces: list[dict]) -> list[tuple[int, int, int, int]]:
         inner = turns[a:b - 1]
         if ((inner >= G1_JUMP) & (inner <= CORNER_ANGLE)).any():
             out.append((a, b, pieces[a]["first"], pieces[b - 1]["last"]))
+    return out
+
+
+def _as_written(pieces: list[dict], digits: int) -> list[dict]:
+    """The pieces as the writer prints them: ends and arc centres rounded to ``digits``
+    decimals (the firmware takes an arc's tangents from those)."""
+    out = []
+    for p in pieces:
+        q = dict(p, start=np.round(np.asarray(p["start"], float), digits),
+                 end=np.round(np.asarray(p["end"], float), digits))
+        if p["kind"] == "arc":
+            q["centre"] = np.round(np.asarray(p["centre"], float), digits)
+        out.append(q)
     return out
 
 
