@@ -243,6 +243,13 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
     return chain
 
 
+def corner_cuts(turns: np.ndarray, corner_angle: float = CORNER_ANGLE) -> list[int]:
+    """Where a chain of ``len(turns) + 1`` pieces with joint turns ``turns`` splits into
+    stretches between corners: ``[0, ..., n]``, stretch ``k`` the pieces
+    ``cuts[k] .. cuts[k + 1] − 1``."""
+    return [0] + [k + 1 for k in np.flatnonzero(turns > corner_angle)] + [len(turns) + 1]
+
+
 def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float = CORNER_ANGLE,
                   max_radius: float = math.inf, chord_error: Callable | None = None,
                   closed: bool = False) -> list[dict]:
@@ -273,7 +280,7 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
             loop = _smooth_stretch(pieces, pts, tol, max_radius, chord_error, closed=True)
             if loop is not None:
                 return loop
-    cuts = [0] + [k + 1 for k in np.nonzero(turns > corner_angle)[0]] + [len(pieces)]
+    cuts = corner_cuts(turns, corner_angle)
     out = []
     while cuts[1:]:
         a, b = cuts[0], cuts[1]

@@ -38,7 +38,7 @@ import torch
 
 from ..engine._data import densify
 from ..fitting._runs import CORNER_ANGLE
-from ..fitting._smooth import G1_JUMP, joint_turns, smooth_joints
+from ..fitting._smooth import G1_JUMP, corner_cuts, joint_turns, smooth_joints
 from ..fitting._weld import deviation_both_ways, limit_broken, sample_pieces, weld_polyline
 from ._gcode_read import GcodeProgram, _read, read_gcode
 from ._gcode_write import _split_piece, _started_at, write_gcode
@@ -426,7 +426,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             elif best is None or len(pieces) < len(best[1]):
                 best = (kind, pieces, deviation, result)
         # What was tried: the closed fit, else the stretches' fits; what was taken, if G1.
-        fitted[index] = fitted_closed[index] or [r for _, r in stretch_fits[index]] or None
+        fitted[index] = (fitted_closed[index] if fitted_closed[index] is not None
+                         else [r for _, r in stretch_fits[index]] or None)
         if best is None:
             weld.reason = failures[0] if failures else ("one move" if moves < 2 else "no fewer moves")
             chosen.append(None)
@@ -485,7 +486,7 @@ def _kinked_stretches(pieces: list[dict]) -> list[tuple[int, int, int, int]]:
     """The stretches of a weld between its corners that hold a kink: ``(a, b, first,
     last)``, pieces ``a .. b − 1`` joining vertices ``first .. last``."""
     turns = joint_turns(pieces)
-    cuts = [0] + [k + 1 for k in np.flatnonzero(turns > CORNER_ANGLE)] + [len(pieces)]
+    cuts = corner_cuts(turns)
     out = []
     for a, b in zip(cuts[:-1], cuts[1:]):
         inner = turns[a:b - 1]
