@@ -166,7 +166,7 @@ def _cutting_runs(reading):
 
 
 def bench_print(name: str, text: str, g0_only: bool, workers: int | None) -> dict:
-    program = read_gcode(text, min_points=3)
+    program = read_gcode(text, min_points=2)
     started = time.perf_counter()
     report = weld_gcode(program, tol=TOL, fit=None if g0_only else arcsplines.fit, workers=workers)
     seconds = time.perf_counter() - started

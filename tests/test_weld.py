@@ -776,3 +776,85 @@ def test_the_command_line_saves_the_g1_fits_it_wrote_as_json(tmp_path):
     assert report.paths[0].deviation <= TOL
     curves = arcsplines.load(out)
     assert all(isinstance(c, torch.nn.Module) for c in (curves if isinstance(curves, list) else [curves]))
+
+
+# --------------------------------------------------- paths that go on into one another
+def test_smooth_joints_keeps_pinned_joints_where_they_are():
+    from evolution.fitting import G1_JUMP, joint_turns, smooth_joints
+
+    # Welded in two parts that meet at a vertex (a path that goes on at another rate
+    # there): the joint stays at the vertex, and becomes G1.
+    pts = np.round(_g1_chain_samples(), 3)
+    joint = len(pts) // 2 - 3
+    weld = weld_polyline(pts[:joint + 1], TOL) + [
+        dict(p, first=p["first"] + joint, last=p["last"] + joint) for p in weld_polyline(pts[joint:], TOL)]
+    k = next(i for i, p in enumerate(weld) if p["last"] == joint)
+    assert joint_turns(weld)[k] > 10 * G1_JUMP
+    smooth = smooth_joints(weld, pts, TOL, pinned=[joint])
+    assert len(smooth) == len(weld) and joint_turns(smooth).max() < G1_JUMP
+    assert np.array_equal(smooth[k]["end"], pts[joint]) and np.array_equal(smooth[k + 1]["start"], pts[joint])
+    assert max(both_ways(smooth, pts)) <= TOL + 1e-4
+
+
+def _rate_change(pts, at: int, rates=(0.05, 0.048)) -> str:
+    """A program printing one polyline at z = 0.2, its extrusion per mm changing at
+    vertex ``at`` (as slicers write a change of line width): two paths that go on into
+    one another."""
+    lines = ["G21", "G90", "M82", "G92 E0", "G1 Z0.2 F3000", f"G0 X{pts[0][0]:.3f} Y{pts[0][1]:.3f}",
+             ";TYPE:Perimeter"]
+    e = 0.0
+    for k, (a, b) in enumerate(zip(pts[:-1], pts[1:])):
+        e += (rates[0] if k < at else rates[1]) * float(np.hypot(*(np.round(b, 3) - np.round(a, 3))))
+        lines.append(f"G1 X{b[0]:.3f} Y{b[1]:.3f} E{e:.5f}")
+    return "\n".join(lines) + "\n"
+
+
+def _written_e(text: str) -> list[float]:
+    return [float(line.split("E")[1].split()[0]) for line in text.splitlines()
+            if line.startswith(("G1 X", "G2", "G3")) and " E" in line]
+
+
+def test_a_path_that_goes_on_at_another_rate_is_smooth_through_the_change():
+    from evolution.fitting import G1_JUMP
+    from evolution.io._weld import _as_written
+
+    pts = np.round(_g1_chain_samples(), 3)
+    at = len(pts) // 2 - 3
+    text = _rate_change(pts, at)
+    report = evolution.weld_gcode(text, tol=TOL, workers=1)
+    _check_program(text, report.text, TOL)
+    first, second = report.paths
+    assert first.kind == second.kind == "g0" and report.kinks == 0
+    # The change of rate stays where it was, the tangent goes on through it (as written).
+    assert np.array_equal(first.pieces[-1]["end"], pts[at]) and np.array_equal(second.pieces[0]["start"], pts[at])
+    written = _as_written(first.pieces, 3)[-1:] + _as_written(second.pieces, 3)[:1]
+    assert _tangent_jumps(written)[0] < G1_JUMP
+    # Each path extrudes what it did: E at the change and at the end as read.
+    e = _written_e(report.text)
+    original = _written_e(text)
+    assert e[len(first.pieces) - 1] == pytest.approx(original[at - 1], abs=1e-5)
+    assert e[-1] == pytest.approx(original[-1], abs=1e-5)
+    # Welded one path at a time, the joint at the change kinks, and is counted.
+    alone = [evolution.weld_gcode(_gcode([part]), tol=TOL, workers=1).paths[0].pieces
+             for part in (pts[:at + 1], pts[at:])]
+    assert _tangent_jumps([alone[0][-1], alone[1][0]])[0] > 10 * G1_JUMP
+
+
+def test_a_single_move_that_goes_on_into_a_path_is_bent_to_meet_it():
+    # A one-move path at another rate before a welded arc: the move becomes an arc of
+    # the same count, tangent to the path's first piece where the change is.
+    from evolution.fitting import G1_JUMP
+
+    phi = np.linspace(0.0, 1.4, 15)
+    arc = np.round(np.stack([10 * np.cos(phi), 10 * np.sin(phi)], 1), 3)
+    turn = 0.05                                                       # a short move, 3 degrees off
+    lead = np.round(arc[0] + 0.5 * np.array([math.sin(turn), -math.cos(turn)]), 3)
+    pts = np.concatenate([lead[None], arc])
+    text = _rate_change(pts, 1)
+    report = evolution.weld_gcode(text, tol=TOL, workers=1)
+    _check_program(text, report.text, TOL)
+    lead_weld, arc_weld = report.paths
+    assert lead_weld.moves_in == lead_weld.moves_out == 1 and lead_weld.kind == "g0"
+    assert arc_weld.moves_out < arc_weld.moves_in
+    assert _tangent_jumps([lead_weld.pieces[-1], arc_weld.pieces[0]])[0] < G1_JUMP
+    assert report.kinks == 0

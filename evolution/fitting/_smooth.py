@@ -170,11 +170,13 @@ def _end_tangent(joints, tangents, d_joints=None, d_tangents=None):
 
 
 def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius: float,
-                    chord_error: Callable | None, closed: bool = False) -> list[dict] | None:
+                    chord_error: Callable | None, closed: bool = False,
+                    pinned: frozenset = frozenset()) -> list[dict] | None:
     """A G1 chain of as many pieces as ``pieces`` (a stretch of a weld of ``pts``, with
     ``first``/``last`` vertex indices), within ``tol`` both ways, or None; ``closed``: the
     stretch is a whole loop, G1 through its seam as well (the sine of the seam's turn a
-    residual that weighs ``_SEAM`` as much as a point ``tol`` off)."""
+    residual that weighs ``_SEAM`` as much as a point ``tol`` off); inner joints at the
+    ``pinned`` vertices stay there (only their tangent is free)."""
     count = len(pieces)
     firsts = [p["first"] for p in pieces]
     lasts = [p["last"] for p in pieces]
@@ -187,9 +189,21 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
     x = np.concatenate([[math.atan2(t0[1], t0[0])],
                         np.asarray([p["end"] for p in pieces[:-1]], float).reshape(-1)])
     scale = np.concatenate([[1.0], np.full(2 * (count - 1), tol)])
+    # The parameters that move: the start tangent and the joints not pinned.
+    free = np.concatenate([[True], np.repeat(np.array([last not in pinned for last in lasts[:-1]], bool), 2)])
+    fixed = x.copy()
+    for k, last in enumerate(lasts[:-1]):
+        if last in pinned:
+            fixed[1 + 2 * k:3 + 2 * k] = pts[last]
+
+    def full(y):
+        out = fixed.copy()
+        out[free] = y
+        return out
 
     def residuals(power):
-        def f(x):
+        def f(y):
+            x = full(y)
             joints, tangents, curvatures = _chain(x, start, end, count)
             d = _distances(joints, tangents, curvatures, samples, owner) / tol
             if closed:
@@ -198,7 +212,8 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
         return f
 
     def jacobian(power):
-        def jac(x):
+        def jac(y):
+            x = full(y)
             joints, tangents, curvatures, *derivatives = _chain_derivatives(x, start, end, count)
             d, dd = _distances(joints, tangents, curvatures, samples, owner, derivatives)
             d, dd = d / tol, dd / tol
@@ -209,21 +224,24 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
                 seam = dt0[0] * t_end[1] - dt0[1] * t_end[0] + t0[0] * dt_end[1] - t0[1] * dt_end[0]
                 d = np.append(d, _SEAM / G1_JUMP * _cross(t0, t_end))
                 dd = np.vstack([dd, _SEAM / G1_JUMP * seam])
+            dd = dd[:, free]
             return dd if power == 1 else (power * np.abs(d) ** (power - 1))[:, None] * dd
         return jac
+    y, scale = x[free], scale[free]
     try:
-        fitted = least_squares(residuals(1), x, jac=jacobian(1), x_scale=scale, method="lm",
-                               xtol=1e-8, max_nfev=_EVALUATIONS * x.size)
-        x, worst = fitted.x, float(np.abs(fitted.fun).max(initial=0.0))
+        fitted = least_squares(residuals(1), y, jac=jacobian(1), x_scale=scale, method="lm",
+                               xtol=1e-8, max_nfev=_EVALUATIONS * y.size)
+        y, worst = fitted.x, float(np.abs(fitted.fun).max(initial=0.0))
         if worst > _HOPELESS:
             return None
         if worst > 0.7:                  # least squares leave the most room to the minimax
-            x = least_squares(residuals(_POWER), x, jac=jacobian(_POWER), x_scale=scale,
-                              method="lm", xtol=1e-6, ftol=1e-6, max_nfev=_EVALUATIONS * x.size).x
+            y = least_squares(residuals(_POWER), y, jac=jacobian(_POWER), x_scale=scale,
+                              method="lm", xtol=1e-6, ftol=1e-6, max_nfev=_EVALUATIONS * y.size).x
     except (ValueError, np.linalg.LinAlgError):
         return None
-    if not np.isfinite(x).all():
+    if not np.isfinite(y).all():
         return None
+    x = full(y)
     joints, tangents, curvatures = _chain(x, start, end, count)
     if closed and float(tangents[0] @ _end_tangent(joints, tangents)) < math.cos(G1_JUMP):
         return None
@@ -252,7 +270,7 @@ def corner_cuts(turns: np.ndarray, corner_angle: float = CORNER_ANGLE) -> list[i
 
 def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float = CORNER_ANGLE,
                   max_radius: float = math.inf, chord_error: Callable | None = None,
-                  closed: bool = False) -> list[dict]:
+                  closed: bool = False, pinned=()) -> list[dict]:
     """A weld of :func:`weld_polyline` with tangent-continuous joints wherever its
     stretches between corners allow (see the module docstring).
 
@@ -264,6 +282,9 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
         max_radius, chord_error: the limits of :func:`weld_polyline`.
         closed: the polyline ends where it began (a loop): where none of its joints and
             not its seam is a corner, the whole chain is tried G1 through the seam too.
+        pinned: vertex indices where a joint of the weld must stay (its tangent made
+            continuous, its place kept): where a G-code path goes on into the next one
+            at another extrusion rate, say.
 
     Returns:
         As many pieces, each with ``first``, ``last`` and ``deviation`` (its stretch's,
@@ -272,8 +293,9 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
     pts = np.asarray(points, dtype=np.float64)
     if len(pieces) < 2:
         return list(pieces)
+    pinned = frozenset(int(v) for v in pinned)
     turns = joint_turns(pieces)
-    if closed:
+    if closed and not pinned:
         seam = joint_turns([pieces[-1], pieces[0]])[0]
         if (turns <= corner_angle).all() and seam <= corner_angle and \
                 (np.append(turns, seam) >= G1_JUMP / 2).any():
@@ -290,7 +312,7 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
         # joint's tangents move by up to about 0.0007 mm / radius, and one just under
         # G1_JUMP would come out over it.
         if b - a >= 2 and (inner >= G1_JUMP / 2).any():
-            smooth = _smooth_stretch(pieces[a:b], pts, tol, max_radius, chord_error)
+            smooth = _smooth_stretch(pieces[a:b], pts, tol, max_radius, chord_error, pinned=pinned)
             if smooth is None and b - a >= 3:
                 # Keep the joint that turns most as it is and try the two sides.
                 cuts.insert(1, a + 1 + int(np.argmax(inner)))

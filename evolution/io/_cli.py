@@ -203,7 +203,7 @@ def _checked(results, point_sets, closed, tol):
             notes.append("")
         else:
             why = "missed tol" if not result.converged else "strays from the points"
-            welded = smooth_joints(weld_polyline(vertices, tol), vertices, tol)
+            welded = smooth_joints(weld_polyline(vertices, tol), vertices, tol, closed=bool(shut))
             drawn.append([{k: torch.as_tensor(v) if isinstance(v, np.ndarray) else v for k, v in p.items()}
                           for p in welded])
             notes.append(f"welded through its points ({len(welded)} arcs and lines, joints G1 where "

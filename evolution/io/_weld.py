@@ -12,7 +12,10 @@ path, and writes the program back with every other line as it was.  Each path ge
   each stretch between corners that holds one, spliced in where a fit is checked within
   the tolerance both ways against its stretch and needs no more pieces, and of a loop as
   a whole, closed, taken where it is checked and needs no more moves;
-- its original moves where neither would make them fewer.
+- its original moves where neither would make them fewer;
+- where paths go on into one another (the slicer changed the extrusion rate, not the
+  line), their welds smoothed together, the joints between them kept where they are and
+  made tangent-continuous where the path does not turn there.
 
 Nothing is written unchecked: every piece is measured against its own path both ways
 (every point of the original moves within ``tol`` of what is written, every point of
@@ -72,7 +75,8 @@ class PathWeld:
         deviation: the larger of the two distances between what is written and the
             original moves (an upper bound; 0 for a kept path).
         kinks: joints of what is written (to the printed digits; a loop's seam among
-            them) that are neither G1 (a tangent jump below
+            them, and the joint with the path before where this one goes on from it)
+            that are neither G1 (a tangent jump below
             :data:`~evolution.fitting.G1_JUMP`) nor corners (above
             :data:`~evolution.fitting.CORNER_ANGLE`): where no tangent-continuous chain
             of as many pieces holds the tolerance.
@@ -329,7 +333,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     else:
         text = _read(source) if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
                                                             and Path(source).is_file()) else source
-        program = read_gcode(text, min_points=3, helical=helical, refit_arcs=refit_arcs)
+        program = read_gcode(text, min_points=2, helical=helical, refit_arcs=refit_arcs)
         bytes_in = len(text.encode("utf-8", "surrogateescape"))
     digits = max(3, program.xy_digits) if digits is None else int(digits)
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
@@ -359,6 +363,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         if isinstance(pieces, BaseException):
             raise pieces
         g0[i] = pieces
+    across = _smoothed_across(program, vertices, g0, workers, digits, tol=inner, max_radius=max_radius,
+                              mm_per_arc_segment=mm_per_arc_segment, min_arc_segments=min_arc_segments)
     fitted = [None] * len(vertices)
     fitted_closed = [None] * len(vertices)
     stretch_fits: list[list] = [[] for _ in vertices]
@@ -416,12 +422,16 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             if used:
                 candidates.append(("g1", spliced, used))
             candidates.append(("g0", g0[index], None))
+        if across[index] is not None:
+            # Smoothed with the paths it goes on from and into (a kept path's moves as as
+            # many pieces, smoothed only where a joint gains): first among equals.
+            candidates.insert(len(candidates) - (g0[index] is not None), ("g0", across[index], None))
         best = None
         for kind, pieces, result in candidates:
             ok, deviation, why = _admissible(pieces, pts, inner, max_radius, chord_error, box)
             if not ok:
                 failures.append(f"{kind}: {why}")
-            elif len(pieces) >= moves:
+            elif len(pieces) >= moves + (pieces is across[index]):
                 failures.append(f"{kind}: no fewer moves")
             elif best is None or len(pieces) < len(best[1]):
                 best = (kind, pieces, deviation, result)
@@ -445,6 +455,13 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             weld.kinks = _kinks(_as_written(pieces, digits), loops[index])
             chosen.append(pieces)
         welds.append(weld)
+    for a, b in _continuing_pairs(program):
+        if chosen[a] is None and chosen[b] is None:
+            continue                                  # the program's own joint
+        # The joint where a path goes on into the next: written as both ends are.
+        ends = [_as_written(chosen[i], digits) if chosen[i] is not None else _moves_as_pieces(vertices[i])
+                for i in (a, b)]
+        welds[b].kinks += _kinks([ends[0][-1], ends[1][0]])
     text = write_gcode(None, chosen, program, digits=digits)
     data = text.encode("utf-8", "surrogateescape")
     if target is not None:
@@ -464,6 +481,100 @@ def _weld_g0(points: np.ndarray, *, tol: float, moves: int, loop: bool, max_radi
         pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error,
                                closed=loop)
     return pieces if len(pieces) < moves else None
+
+
+def _continuing_pairs(program: GcodeProgram) -> list[tuple[int, int]]:
+    """Consecutive paths ``(a, b)`` where ``b`` goes on from ``a``: it begins on the next
+    line, at ``a``'s end and height (the slicer changed only the extrusion rate or the
+    feed there, and the tool moves on without a stop)."""
+    paths = program.paths
+    return [(a, a + 1) for a in range(len(paths) - 1)
+            if paths[a + 1].first_line == paths[a].last_line + 1 and paths[a + 1].z == paths[a].z
+            and paths[a].rise == 0 and paths[a + 1].rise == 0
+            and torch.equal(paths[a].points[-1], paths[a + 1].points[0])]
+
+
+def _moves_as_pieces(points: np.ndarray) -> list[dict]:
+    """A kept path's moves as line pieces (zero-length ones skipped)."""
+    keep = np.concatenate([[True], np.hypot(*np.diff(points, axis=0).T) > 0])
+    pts = points[keep]
+    return [dict(kind="line", start=a, end=b) for a, b in zip(pts[:-1], pts[1:])]
+
+
+def _smoothed_across(program: GcodeProgram, vertices: list, g0: list, workers, digits: int,
+                     **limits) -> list:
+    """For each path, its G0 weld (or, where the weld makes its moves no fewer, its moves
+    as lines) smoothed together with the paths it goes on from and into
+    (:func:`_continuing_pairs`): the joints between them kept where they are but made
+    tangent-continuous where the path does not turn there, a kept path's own joints
+    with them; None where that changed nothing.  Each path's pieces are measured against its
+    own moves later."""
+    out: list = [None] * len(vertices)
+    chains = [g0[i] if g0[i] is not None else
+              [dict(p, first=k, last=k + 1) for k, p in enumerate(_moves_as_pieces(pts))]
+              for i, pts in enumerate(vertices)]
+    before = {b: a for a, b in _continuing_pairs(program)}
+    runs: list[list[int]] = []                  # paths, each going on from the one before
+    for i in range(len(vertices)):
+        if i in before:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    jobs = []
+    for run in runs:
+        # Where a joint between the paths would gain.  (A path alone that keeps its
+        # moves keeps its joints: as as many arcs, it would cost bytes for no fewer moves.)
+        turns = np.array([joint_turns([chains[a][-1], chains[b][0]])[0] for a, b in zip(run[:-1], run[1:])])
+        if ((turns >= G1_JUMP / 2) & (turns <= CORNER_ANGLE)).any():
+            jobs.append(run)
+    if not jobs:
+        return out
+    sets, each = [], []
+    for run in jobs:
+        offsets = np.cumsum([0] + [len(vertices[i]) - 1 for i in run])
+        sets.append(np.concatenate([vertices[run[0]]] + [vertices[i][1:] for i in run[1:]]))
+        each.append(dict(pieces=[dict(p, first=p["first"] + int(o), last=p["last"] + int(o))
+                                 for i, o in zip(run, offsets) for p in chains[i]],
+                         pinned=[int(o) for o in offsets[1:-1]]))
+    results = fit_many(_smooth_joined, sets, workers=workers, progress=False, each=each, **limits)
+    for run, job, pieces in zip(jobs, each, results):
+        if isinstance(pieces, BaseException):
+            raise pieces
+        # Taken only where fewer joints are kinks as written: the printed digits move a
+        # small arc's tangents by more than G1_JUMP (an arc of radius 0.1 mm from a move
+        # of 0.01 mm, its centre rounded), and such an arc would replace a line for nothing.
+        if _kinks(_as_written(pieces, digits)) >= _kinks(_as_written(job["pieces"], digits)):
+            continue
+        offsets = np.cumsum([0] + [len(vertices[i]) - 1 for i in run])
+        for i, lo, hi in zip(run, offsets[:-1], offsets[1:]):
+            own = [p for p in pieces if lo <= p["first"] and p["last"] <= hi]
+            if not any(p["changed"] for p in own):
+                continue
+            # A piece's deviation was its joined stretch's: measured again on this path.
+            out[i] = [{k: v for k, v in p.items() if k not in ("deviation", "changed")}
+                      | dict(first=p["first"] - int(lo), last=p["last"] - int(lo)) for p in own]
+    return out
+
+
+def _smooth_joined(points: np.ndarray, *, pieces: list, pinned: list, tol: float, max_radius: float,
+                   mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list:
+    """:func:`smooth_joints` of the joined G0 welds of paths that go on into each other,
+    their joints ``pinned``, each marked ``changed`` or not; a module function, so that
+    worker processes can run it."""
+    chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
+    turns = joint_turns(pieces)
+    cuts = corner_cuts(turns)
+    out = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        # Only the stretches (between corners) that hold a kinked joint between paths:
+        # the welds' own stretches were smoothed where they could be.
+        if any(pieces[k]["last"] in pinned and G1_JUMP / 2 <= turns[k] <= CORNER_ANGLE for k in range(a, b - 1)):
+            smooth = smooth_joints(pieces[a:b], points, tol, max_radius=max_radius, pinned=pinned,
+                                   chord_error=chord_error)
+            out += [dict(p, changed=p is not q) for p, q in zip(smooth, pieces[a:b])]
+        else:
+            out += [dict(p, changed=False) for p in pieces[a:b]]
+    return out
 
 
 def _fitted_pieces(result, failures: list, max_radius: float) -> list | None:
