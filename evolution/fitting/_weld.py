@@ -99,19 +99,6 @@ def _feasible(x: np.ndarray, y: np.ndarray, h: np.ndarray, valid: np.ndarray, to
     L = np.maximum(lower.max(1), -lam_max)
     U = np.minimum(upper.min(1), lam_max)
     ok = (L <= U) & ~never.any(1) & ~bad_linear.any(1)
-    # The excluded open intervals, sorted by start: a feasible λ is a gap between them.
-    s = np.where(excluded, lo, big)
-    e = np.where(excluded, hi, -big)
-    order = np.argsort(s, axis=1)
-    s = np.take_along_axis(s, order, 1)
-    e = np.take_along_axis(e, order, 1)
-    reach = np.maximum.accumulate(e, axis=1)
-    before = np.concatenate([np.full((len(h), 1), -big), reach], axis=1)      # E_{k-1}
-    starts = np.concatenate([s, np.full((len(h), 1), big)], axis=1)          # s_k
-    gap_lo = np.maximum(L[:, None], before)
-    gap_hi = np.minimum(U[:, None], starts)
-    width = gap_hi - gap_lo
-    rows = np.arange(len(h))
     # The circle the points' algebraic residuals λ P − y fit best (least squares; exact
     # for points on a circle through the ends), moved into the feasible set: into the gap
     # that holds it, else the widest gap.
@@ -119,11 +106,29 @@ def _feasible(x: np.ndarray, y: np.ndarray, h: np.ndarray, valid: np.ndarray, to
     P = np.where(fit, x * x + y * y - hh * hh, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         fitted = np.where((P * P).sum(1) > 0, (P * np.where(fit, y, 0.0)).sum(1) / (P * P).sum(1), 0.0)
-    holds = (width >= 0) & (gap_lo <= fitted[:, None]) & (fitted[:, None] <= gap_hi)
-    best = np.where(holds.any(1), holds.argmax(1), width.argmax(1))
-    ok &= width[rows, best] >= 0
+    lo_b, hi_b = L.copy(), U.copy()
+    split = np.flatnonzero(excluded.any(1))
+    if len(split):
+        # The excluded open intervals, sorted by start: a feasible λ is a gap between
+        # them (rows without any have the one gap [L, U]).
+        ex, lo_r, hi_r = excluded[split], lo[split], hi[split]
+        s = np.where(ex, lo_r, big)
+        e = np.where(ex, hi_r, -big)
+        order = np.argsort(s, axis=1)
+        s = np.take_along_axis(s, order, 1)
+        e = np.take_along_axis(e, order, 1)
+        reach = np.maximum.accumulate(e, axis=1)
+        before = np.concatenate([np.full((len(split), 1), -big), reach], axis=1)      # E_{k-1}
+        starts = np.concatenate([s, np.full((len(split), 1), big)], axis=1)          # s_k
+        gap_lo = np.maximum(L[split, None], before)
+        gap_hi = np.minimum(U[split, None], starts)
+        width = gap_hi - gap_lo
+        holds = (width >= 0) & (gap_lo <= fitted[split, None]) & (fitted[split, None] <= gap_hi)
+        best = np.where(holds.any(1), holds.argmax(1), width.argmax(1))
+        rows = np.arange(len(split))
+        lo_b[split], hi_b[split] = gap_lo[rows, best], gap_hi[rows, best]
+    ok &= hi_b - lo_b >= 0
     # Within the middle half of the gap: its edges hold some point at exactly tol.
-    lo_b, hi_b = gap_lo[rows, best], gap_hi[rows, best]
     quarter = np.where(np.isfinite(hi_b - lo_b), 0.25 * (hi_b - lo_b), 0.0)
     middle = np.where(np.isfinite(hi_b - lo_b), 0.5 * (lo_b + hi_b), np.where(np.isfinite(lo_b), lo_b, hi_b))
     # The best fit where it lies in the middle half; else the middle, the most room.
@@ -142,7 +147,6 @@ def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex:
     js = ends
     shape = js.shape
     a = points[rows][:, None, :]
-    a = points[rows][:, None, :]
     b = points[js]
     chord = b - a
     length = np.hypot(chord[..., 0], chord[..., 1])
@@ -157,9 +161,11 @@ def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex:
     take = first[:, None] + np.arange(longest * per_move)[None, :]  # (I, K)
     inside = take < len(owner)
     take = np.minimum(take, len(owner) - 1)
-    rel = dense[take][:, None, :, :] - mid[:, :, None, :]            # (I, J, K, 2)
-    x = (rel * ex[:, :, None, :]).sum(-1)
-    y = (rel * ey[:, :, None, :]).sum(-1)
+    held_points = dense[take]                                         # (I, K, 2)
+    dx = held_points[:, None, :, 0] - mid[:, :, None, 0]              # (I, J, K)
+    dy = held_points[:, None, :, 1] - mid[:, :, None, 1]
+    x = dx * ex[:, :, None, 0] + dy * ex[:, :, None, 1]
+    y = dx * ey[:, :, None, 0] + dy * ey[:, :, None, 1]
     valid = (inside[:, None, :] & (owner[take][:, None, :] < js[:, :, None]))
     flat = lambda v: v.reshape((-1,) + v.shape[2:])               # noqa: E731
     x, y, valid, h, held = flat(x), flat(y), flat(valid), flat(h), flat(np.broadcast_to(
@@ -461,7 +467,7 @@ def _own_deviations(pieces, pts: np.ndarray, firsts, lasts, tol: float) -> np.nd
         place = run[f[which]] + along * (run[l[which]] - run[f[which]])
         near = np.searchsorted(run, place, side="right") - 1
         gap = np.full(len(points), np.inf)
-        for shift in range(-2, 3):
+        for shift in range(-1, 2):
             k = np.clip(near + shift, f[which], l[which] - 1)
             gap = np.minimum(gap, _to_segments(points, pts[k], pts[k + 1]))
         np.maximum.at(found, which, gap)
