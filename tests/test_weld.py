@@ -858,3 +858,21 @@ def test_a_single_move_that_goes_on_into_a_path_is_bent_to_meet_it():
     assert arc_weld.moves_out < arc_weld.moves_in
     assert _tangent_jumps([lead_weld.pieces[-1], arc_weld.pieces[0]])[0] < G1_JUMP
     assert report.kinks == 0
+
+
+def test_a_line_between_vertices_keeps_the_whole_tolerance():
+    # A path of the shared Anisoprint print (see tests/data/README.md) that one line holds
+    # 0.0244 mm off: within tol, but not within tol less the printed digits' rounding,
+    # which an arc's rounded centre needs.  Its ends are vertices, printed as read.
+    pts = np.array([[128.79, 99.756], [128.965, 99.641], [129.231, 99.449], [129.35, 99.359],
+                    [129.539, 99.204], [129.709, 99.055]])
+    inner = TOL - math.sqrt(2) * 0.5e-3
+    assert len(weld_polyline(pts, inner)) == 2
+    (line,) = weld_polyline(pts, inner, line_tol=TOL)
+    assert line["kind"] == "line" and inner < line["deviation"] <= TOL
+    assert max(both_ways([line], pts)) == pytest.approx(line["deviation"], abs=TOL / 32)
+    text = _gcode([pts])
+    report = evolution.weld_gcode(text, tol=TOL, workers=1)
+    _check_program(text, report.text, TOL)
+    (weld,) = report.paths
+    assert weld.moves_out == 1 and weld.deviation == pytest.approx(line["deviation"])

@@ -137,11 +137,12 @@ def _feasible(x: np.ndarray, y: np.ndarray, h: np.ndarray, valid: np.ndarray, to
 
 
 def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex: np.ndarray,
-               rows: np.ndarray, ends: np.ndarray, tol: float, max_radius: float, chord_error):
+               rows: np.ndarray, ends: np.ndarray, tol: float, max_radius: float, chord_error,
+               line_tol: float | None = None):
     """Whether one piece holds the runs ``rows[r]..ends[r, c]``, for many start vertices
     ``rows (I,)`` and ends ``ends (I, J)`` (each beyond its start) at once: ``(ok (I, J),
     lam (I, J), side (I, J))``, λ in each run's chord frame and the side of the chord its
-    points are on."""
+    points are on; a line may hold its run within ``line_tol`` (default ``tol``)."""
     moves = len(points) - 1
     per_move = (len(owner) + 1) // moves                          # points held per move
     js = ends
@@ -173,8 +174,9 @@ def _runs_from(points: np.ndarray, dense: np.ndarray, owner: np.ndarray, vertex:
     lam_max = np.tan(0.5 * (math.pi - _SEMICIRCLE_GAP)) / np.maximum(2 * h, 1e-300)
     lam, ok = _feasible(x, y, h, valid, tol, lam_max, held)
     # A line where one fits (λ = 0 is in the feasible set exactly then).
-    line_ok = ~(valid & (np.abs(y) > tol)).any(1)
+    line_ok = ~(valid & (np.abs(y) > (tol if line_tol is None else line_tol))).any(1)
     lam = np.where(line_ok, 0.0, lam)
+    ok |= line_ok
     side = np.where(np.where(valid, y, 0.0).sum(1) < 0, -1.0, 1.0)
     # Forwards along the piece: a line's points must not step back along it (beyond
     # 2 tol) nor pass its ends (beyond tol); an arc's, the same in angle about its centre.
@@ -253,7 +255,7 @@ def _piece(a: np.ndarray, b: np.ndarray, lam: float, side: float, first: int, la
 
 def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
                   chord_error: Callable | None = None, both_ways: bool = True,
-                  checks: int = 8) -> list[dict]:
+                  checks: int = 8, line_tol: float | None = None) -> list[dict]:
     """The fewest arcs and lines, ends at vertices, that hold a polyline within ``tol``.
 
     Args:
@@ -269,6 +271,9 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
             pieces may then bow away between far-apart vertices): the lower reference
             for such welders' piece counts.
         checks: rounds of measuring the pieces and excluding runs whose piece misses.
+        line_tol: the tolerance a line between two vertices is held to (default ``tol``):
+            a G-code writer prints such a line's ends as they were read, while an arc's
+            centre is rounded to the printed digits, which ``tol`` must leave room for.
 
     Returns:
         Pieces as ``curve.pieces()`` gives them, planar numpy: ``kind`` ``"line"`` or
@@ -315,7 +320,7 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
                 size //= 2
             part = order[c:c + size]
             o, l, s = _runs_from(pts, dense, owner, vertex, rows[part], ends[part][:, None], tol,
-                                 max_radius, chord_error)
+                                 max_radius, chord_error, line_tol)
             ok[part], lam[part], side[part] = o[:, 0], l[:, 0], s[:, 0]
             c += size
         return ok, lam, side
@@ -367,7 +372,8 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
         if not both_ways:
             return pieces
         worst = _own_deviations(pieces, pts, firsts.tolist(), lasts.tolist(), tol)
-        missed = (lasts > firsts + 1) & (worst > tol)
+        allowed = np.where(lams == 0, tol if line_tol is None else max(tol, line_tol), tol)
+        missed = (lasts > firsts + 1) & (worst > allowed)
         if not missed.any():
             for piece, w in zip(pieces, worst):
                 piece["deviation"] = float(w)
@@ -375,8 +381,8 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
         excluded.update(zip(firsts[missed].tolist(), lasts[missed].tolist()))
     # The last round still missed: those runs become their moves.
     out = []
-    for (i, j), piece, w in zip(chain, pieces, worst):
-        if j > i + 1 and w > tol:
+    for (i, j), piece, w, most in zip(chain, pieces, worst, allowed):
+        if j > i + 1 and w > most:
             out += [dict(_piece(pts[k], pts[k + 1], 0.0, 1.0, int(index[k]), int(index[k + 1])), deviation=0.0)
                     for k in range(i, j)]
         else:

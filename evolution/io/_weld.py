@@ -24,7 +24,8 @@ layer's bounding box grown by ``tol``; arcs of radius beyond ``max_radius`` are 
 written, and arcs a firmware would draw with chords cutting farther inside than the
 tolerance leaves are not either (``mm_per_arc_segment``, ``min_arc_segments``: Marlin's
 ``MAX_ARC_SEGMENT_MM`` and ``MIN_CIRCLE_SEGMENTS``).  The tolerance is shared out: the
-printed digits' rounding and the firmware's chords come off it first.
+printed digits' rounding and the firmware's chords come off it first, except for a line
+between two of the path's vertices, which is printed as it was read and keeps it whole.
 """
 
 from __future__ import annotations
@@ -266,8 +267,18 @@ def _midpoint(piece: dict) -> np.ndarray:
     return centre + radius * np.array([math.cos(a0), math.sin(a0)])
 
 
-def _admissible(pieces, vertices, tol, max_radius, chord_error, box) -> tuple[bool, float, str]:
-    """Whether pieces may replace the moves through ``vertices``: ``(ok, deviation, why)``."""
+def _exact_line(piece: dict, vertices: np.ndarray) -> bool:
+    """Whether a piece is a line between two of the path's ``vertices`` (``first``,
+    ``last``), which the writer prints exactly as they were read."""
+    if piece["kind"] != "line" or "first" not in piece or not 0 <= piece["last"] < len(vertices):
+        return False
+    return bool(np.array_equal(np.asarray(piece["start"], float), vertices[piece["first"]])
+                and np.array_equal(np.asarray(piece["end"], float), vertices[piece["last"]]))
+
+
+def _admissible(pieces, vertices, tol, max_radius, chord_error, box, line_tol=None) -> tuple[bool, float, str]:
+    """Whether pieces may replace the moves through ``vertices``: ``(ok, deviation, why)``;
+    lines between vertices (:func:`_exact_line`) may be ``line_tol`` off, the rest ``tol``."""
     if any(p["kind"] not in ("line", "arc") or np.asarray(p["start"]).shape != (2,) for p in pieces):
         return False, math.inf, "not planar arcs and lines"
     broken = limit_broken(pieces, tol, max_radius, chord_error)
@@ -276,15 +287,26 @@ def _admissible(pieces, vertices, tol, max_radius, chord_error, box) -> tuple[bo
     if all("deviation" in p for p in pieces):
         # Measured piece by piece against its own stretch when it was welded.
         deviation = max(p["deviation"] for p in pieces)
+        allowed = [line_tol if line_tol is not None and _exact_line(p, vertices) else tol for p in pieces]
+        over = any(p["deviation"] > most for p, most in zip(pieces, allowed))
     else:
         deviation = max(deviation_both_ways(pieces, vertices, tol))
-    if deviation > tol:
+        over = deviation > tol
+    if over:
         return False, deviation, "beyond tol"
     lo, hi = box
     samples, _ = sample_pieces(pieces, tol)
     if (samples < lo - tol).any() or (samples > hi + tol).any():
         return False, deviation, "outside the layer"
     return True, deviation, ""
+
+
+def _as_written_deviation(pieces, vertices, deviation: float, rounding: float, exact: bool) -> float:
+    """The deviation of what is written: the measured one, plus the printed digits'
+    ``rounding`` for every piece but a line between vertices (where ``exact``)."""
+    if not all("deviation" in p for p in pieces):
+        return deviation + rounding
+    return max(p["deviation"] + (0.0 if exact and _exact_line(p, vertices) else rounding) for p in pieces)
 
 
 def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None = None,
@@ -341,6 +363,9 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     inner = tol - math.sqrt(2) * 0.5 * 10.0 ** -digits
     if not inner > 0:
         raise ValueError(f"tol {tol} is below what {digits} printed decimals resolve")
+    # A line between two vertices is printed as read (at as many decimals or more): the
+    # whole tolerance is its own.
+    line_tol = tol if digits >= program.xy_digits else None
     boxes = _layer_boxes(program)
     vertices = [p.points.numpy() for p in program.paths]
     welds: list[PathWeld] = []
@@ -357,7 +382,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     for i, pieces in zip(welded, fit_many(_weld_g0, [vertices[i] for i in welded], workers=workers,
                                           progress=False,
                                           each=[{"moves": lines[i], "loop": loops[i]} for i in welded],
-                                          tol=inner, max_radius=max_radius,
+                                          tol=inner, line_tol=line_tol, max_radius=max_radius,
                                           mm_per_arc_segment=mm_per_arc_segment,
                                           min_arc_segments=min_arc_segments)):
         if isinstance(pieces, BaseException):
@@ -428,7 +453,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             candidates.insert(len(candidates) - (g0[index] is not None), ("g0", across[index], None))
         best = None
         for kind, pieces, result in candidates:
-            ok, deviation, why = _admissible(pieces, pts, inner, max_radius, chord_error, box)
+            ok, deviation, why = _admissible(pieces, pts, inner, max_radius, chord_error, box, line_tol)
             if not ok:
                 failures.append(f"{kind}: {why}")
             elif len(pieces) >= moves + (pieces is across[index]):
@@ -450,7 +475,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                 weld.reason = g1_failed[0] if g1_failed else "fewer moves G0"
             # Measured before the writer rounds to the printed digits: their rounding is
             # what the tolerance kept back (tol - inner), and the report adds it.
-            weld.kind, weld.pieces, weld.deviation = kind, pieces, deviation + (tol - inner)
+            weld.kind, weld.pieces = kind, pieces
+            weld.deviation = _as_written_deviation(pieces, pts, deviation, tol - inner, line_tol is not None)
             weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
             weld.kinks = _kinks(_as_written(pieces, digits), loops[index])
             chosen.append(pieces)
@@ -470,13 +496,13 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                       program)
 
 
-def _weld_g0(points: np.ndarray, *, tol: float, moves: int, loop: bool, max_radius: float,
-             mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list | None:
-    """A path's G0 weld (:func:`weld_polyline`, then :func:`smooth_joints`), or None
-    where it would not replace its ``moves`` lines by fewer; a module function, so that
-    worker processes can run it."""
+def _weld_g0(points: np.ndarray, *, tol: float, line_tol: float | None, moves: int, loop: bool,
+             max_radius: float, mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list | None:
+    """A path's G0 weld (:func:`weld_polyline`, its lines between vertices held to
+    ``line_tol``; then :func:`smooth_joints`), or None where it would not replace its
+    ``moves`` lines by fewer; a module function, so that worker processes can run it."""
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
-    pieces = weld_polyline(points, tol, max_radius=max_radius, chord_error=chord_error)
+    pieces = weld_polyline(points, tol, max_radius=max_radius, chord_error=chord_error, line_tol=line_tol)
     if len(pieces) < moves:
         pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error,
                                closed=loop)
