@@ -127,6 +127,11 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         :class:`evolution.FitResult` (shared with arcsplines) whose ``curve`` is a
         :class:`PHSpline`.  A warning is issued when ``tol`` is not met.
     """
+    if evolve_options.get("closed"):
+        # Said before any work starts: the engine would refuse the option deep inside.
+        raise ValueError("phsplines.fit fits open curves only: closed=True is not supported for PH "
+                         "splines (arcsplines.fit fits closed curves)")
+    evolve_options.pop("closed", None)
     arguments = {k: v for k, v in locals().items() if k not in ("points", "evolve_options")}
     started = time.perf_counter()
     if corners is not None and not isinstance(corners, bool):

@@ -305,6 +305,15 @@ def test_bad_input_names_the_problem(points, words):
         phsplines.fit(points)
 
 
+def test_closed_curves_are_refused_before_any_work():
+    # Not yet a PH family (issue 26): said at once, not from inside the engine.
+    phi = torch.linspace(0, 2 * math.pi, 60, dtype=torch.float64)[:-1]
+    ellipse = torch.stack([3 * torch.cos(phi), torch.sin(phi)], 1)
+    with pytest.raises(ValueError, match="open curves only"):
+        phsplines.fit(ellipse, tol=0.025, closed=True)
+    assert phsplines.fit(ellipse[:30], tol=0.025, closed=False).converged
+
+
 @pytest.mark.parametrize("kwargs,words", [
     (dict(order=0), "order"),
     (dict(knots=[0, 0, 1, 0.5, 2, 2]), "non-decreasing"),

@@ -106,8 +106,9 @@ def main(argv=None, *, name: str, fit: Callable, family_help: str,
         fit: the family's ``fit``.
         family_help: what the family fits, for ``--help``.
         segments: the ``fit`` options that start from ``--segments N`` segments.
-        closable: the family fits closed curves (else ``--closed`` is refused, and
-            G-code loops are fitted as open curves that end where they start).
+        closable: the family fits closed curves, with arcs (else ``--closed`` is refused,
+            and G-code is welded G0 only: the tool paths' pieces are checked and written
+            as arcs and lines, which such a family's G1 curves are not).
 
     Returns:
         The exit status (see the module's docstring).
@@ -149,7 +150,7 @@ def _fit_command(args, name: str, fit: Callable, segments: Callable[[int], dict]
         options.update(segments(args.segments))
     tol = GCODE_TOL if gcode and args.tol is None else args.tol
     if gcode:
-        return _weld_command(args, source, name, fit, options, tol)
+        return _weld_command(args, source, name, fit if closable else None, options, tol)
     point_sets = read_points(source)
     closed = [args.closed] * len(point_sets)
     if point_sets[0].shape[1] == 3 and any(Path(o).suffix.lower() == ".svg" for o in args.output):
@@ -211,7 +212,7 @@ def _checked(results, point_sets, closed, tol):
     return drawn, notes
 
 
-def _weld_command(args, source: Path, name: str, fit: Callable, options: dict, tol: float) -> int:
+def _weld_command(args, source: Path, name: str, fit: Callable | None, options: dict, tol: float) -> int:
     """G-code in: every tool path welded (:func:`~._weld.weld_gcode`), each written piece
     checked both ways against its own moves; exit 0 (every path is within the tolerance,
     welded or kept as it was)."""
