@@ -388,7 +388,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         if isinstance(pieces, BaseException):
             raise pieces
         g0[i] = pieces
-    across = _smoothed_across(program, vertices, g0, workers, digits, tol=inner, max_radius=max_radius,
+    pairs = _continuing_pairs(program)
+    across = _smoothed_across(pairs, vertices, g0, workers, digits, tol=inner, max_radius=max_radius,
                               mm_per_arc_segment=mm_per_arc_segment, min_arc_segments=min_arc_segments)
     fitted = [None] * len(vertices)
     fitted_closed = [None] * len(vertices)
@@ -481,7 +482,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             weld.kinks = _kinks(_as_written(pieces, digits), loops[index])
             chosen.append(pieces)
         welds.append(weld)
-    for a, b in _continuing_pairs(program):
+    for a, b in pairs:
         if chosen[a] is None and chosen[b] is None:
             continue                                  # the program's own joint
         # The joint where a path goes on into the next: written as both ends are.
@@ -521,25 +522,23 @@ def _continuing_pairs(program: GcodeProgram) -> list[tuple[int, int]]:
 
 
 def _moves_as_pieces(points: np.ndarray) -> list[dict]:
-    """A kept path's moves as line pieces (zero-length ones skipped)."""
-    keep = np.concatenate([[True], np.hypot(*np.diff(points, axis=0).T) > 0])
-    pts = points[keep]
-    return [dict(kind="line", start=a, end=b) for a, b in zip(pts[:-1], pts[1:])]
+    """A kept path's moves as line pieces, with the indices of the vertices they join
+    (``first``, ``last``; zero-length moves skipped)."""
+    kept = np.flatnonzero(np.concatenate([[True], np.hypot(*np.diff(points, axis=0).T) > 0]))
+    return [dict(kind="line", start=points[i], end=points[j], first=int(i), last=int(j))
+            for i, j in zip(kept[:-1], kept[1:])]
 
 
-def _smoothed_across(program: GcodeProgram, vertices: list, g0: list, workers, digits: int,
-                     **limits) -> list:
+def _smoothed_across(pairs: list, vertices: list, g0: list, workers, digits: int, **limits) -> list:
     """For each path, its G0 weld (or, where the weld makes its moves no fewer, its moves
-    as lines) smoothed together with the paths it goes on from and into
-    (:func:`_continuing_pairs`): the joints between them kept where they are but made
+    as lines) smoothed together with the paths it goes on from and into (``pairs``, of
+    :func:`_continuing_pairs`): the joints between them kept where they are but made
     tangent-continuous where the path does not turn there, a kept path's own joints
     with them; None where that changed nothing.  Each path's pieces are measured against its
     own moves later."""
     out: list = [None] * len(vertices)
-    chains = [g0[i] if g0[i] is not None else
-              [dict(p, first=k, last=k + 1) for k, p in enumerate(_moves_as_pieces(pts))]
-              for i, pts in enumerate(vertices)]
-    before = {b: a for a, b in _continuing_pairs(program)}
+    chains = [g0[i] if g0[i] is not None else _moves_as_pieces(pts) for i, pts in enumerate(vertices)]
+    before = {b: a for a, b in pairs}
     runs: list[list[int]] = []                  # paths, each going on from the one before
     for i in range(len(vertices)):
         if i in before:
@@ -555,15 +554,16 @@ def _smoothed_across(program: GcodeProgram, vertices: list, g0: list, workers, d
             jobs.append(run)
     if not jobs:
         return out
-    sets, each = [], []
+    sets, each, starts = [], [], []
     for run in jobs:
-        offsets = np.cumsum([0] + [len(vertices[i]) - 1 for i in run])
+        offsets = np.cumsum([0] + [len(vertices[i]) - 1 for i in run])   # where each path starts
+        starts.append(offsets)
         sets.append(np.concatenate([vertices[run[0]]] + [vertices[i][1:] for i in run[1:]]))
         each.append(dict(pieces=[dict(p, first=p["first"] + int(o), last=p["last"] + int(o))
                                  for i, o in zip(run, offsets) for p in chains[i]],
                          pinned=[int(o) for o in offsets[1:-1]]))
     results = fit_many(_smooth_joined, sets, workers=workers, progress=False, each=each, **limits)
-    for run, job, pieces in zip(jobs, each, results):
+    for run, job, offsets, pieces in zip(jobs, each, starts, results):
         if isinstance(pieces, BaseException):
             raise pieces
         # Taken only where fewer joints are kinks as written: the printed digits move a
@@ -571,7 +571,6 @@ def _smoothed_across(program: GcodeProgram, vertices: list, g0: list, workers, d
         # of 0.01 mm, its centre rounded), and such an arc would replace a line for nothing.
         if _kinks(_as_written(pieces, digits)) >= _kinks(_as_written(job["pieces"], digits)):
             continue
-        offsets = np.cumsum([0] + [len(vertices[i]) - 1 for i in run])
         for i, lo, hi in zip(run, offsets[:-1], offsets[1:]):
             own = [p for p in pieces if lo <= p["first"] and p["last"] <= hi]
             if not any(p["changed"] for p in own):
@@ -588,6 +587,7 @@ def _smooth_joined(points: np.ndarray, *, pieces: list, pinned: list, tol: float
     their joints ``pinned``, each marked ``changed`` or not; a module function, so that
     worker processes can run it."""
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
+    pinned = set(pinned)
     turns = joint_turns(pieces)
     cuts = corner_cuts(turns)
     out = []
