@@ -113,7 +113,8 @@ def dense_error(curve, data: torch.Tensor, per_segment: int = 400) -> float:
 
 
 def check_honest(result, messages, data, tol):
-    assert result.converged or any("not met" in m for m in messages)
+    # (a fit that meets the tolerance along a curve straying from the data is not converged)
+    assert result.converged or any("not met" in m or "not converged" in m for m in messages)
     dense = dense_error(result.curve, data)
     size = float(2 * (data - data.mean(0)).norm(dim=1).max())
     slack = 1e-4 * size

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass, field as dc_field, replace
 from typing import Callable, Optional
 
 import torch
@@ -426,11 +426,31 @@ def fit_result(curve, result: EvolutionResult, started: float, data: Tensor, tol
         warnings.warn(f"{name}: tolerance {tol:.3g} not met ({result.reason}); max error "
                       f"{out.max_error:.3g}, mean error {out.mean_error:.3g}, "
                       f"{curve.num_segments} segments", RuntimeWarning, stacklevel=3)
-    # Straying as far as the data lie from the curve is underfitting, which the errors
-    # report; straying farther means parts of the curve that no data point sees.
-    limit = max(stray_limit(data, 0.0 if tol is None else tol, curve.closed), 2 * out.max_error)
-    if warn and stray > limit:
-        warnings.warn(f"{name}: the curve strays up to {stray:.3g} from the data polyline "
-                      f"(a sound fit stays within about {limit:.3g}): a segment without data "
-                      f"has moved away from it", RuntimeWarning, stacklevel=3)
-    return out
+    return judged_stray(out, data, tol, curve.closed, name, warn)
+
+
+#: ``FitResult.reason`` of a fit that met its tolerance along a curve that strays from
+#: the data (a loop or a detour between data points, which the data-to-curve errors
+#: do not see): not converged.
+STRAY = "stray"
+
+
+def judged_stray(out: FitResult, data: Tensor, tol, closed: bool, name: str, warn: bool = True,
+                 stacklevel: int = 4) -> FitResult:
+    """``out`` judged by how far its curve strays from the data polyline (``out.stray``):
+    beyond :func:`stray_limit` and twice the data's largest error, a warning naming
+    ``name`` (when ``warn``), and a fit that met its tolerance is not converged (reason
+    :data:`STRAY`).  Straying as far as the data lie from the curve is underfitting,
+    which the errors report; straying farther means parts of the curve that no data
+    point sees."""
+    limit = max(stray_limit(data, 0.0 if tol is None else tol, closed), 2 * out.max_error)
+    if not out.stray > limit:
+        return out
+    if warn:
+        verdict = "; the tolerance is met only along it, so the fit is not converged" \
+            if out.converged else ""
+        warnings.warn(f"{name}: the curve strays up to {out.stray:.3g} from the data polyline "
+                      f"(a sound fit stays within about {limit:.3g}): a part of the curve that "
+                      f"no data point sees has moved away from them{verdict}", RuntimeWarning,
+                      stacklevel=stacklevel)
+    return replace(out, converged=False, reason=STRAY) if out.converged else out

@@ -15,8 +15,8 @@ from typing import Callable, Sequence
 import torch
 from torch import Tensor, nn
 
-from ..engine._diagnostics import stray_distance, stray_limit
-from ..engine._evolve import FitResult, StepRecord
+from ..engine._diagnostics import stray_distance
+from ..engine._evolve import FitResult, StepRecord, judged_stray
 from ..engine.curve import ArcLength
 
 __all__ = ["CompositeCurve", "corner_pieces", "fit_with_corners"]
@@ -295,8 +295,4 @@ def fit_with_corners(data: Tensor, corners: Sequence[int], closed: bool,
         warnings.warn(f"{name}: tolerance {tol:.3g} not met ({reason}); max error "
                       f"{max_error:.3g} over {count} pieces between corners",
                       RuntimeWarning, stacklevel=3)
-    limit = max(stray_limit(data, tol, closed), 2 * max_error)
-    if warn and out.stray > limit:
-        warnings.warn(f"{name}: the curve strays up to {out.stray:.3g} from the data polyline "
-                      f"(a sound fit stays within about {limit:.3g})", RuntimeWarning, stacklevel=3)
-    return out
+    return judged_stray(out, data, tol, closed, name, warn)

@@ -16,7 +16,7 @@ import warnings
 import torch
 from torch import Tensor
 
-from ..engine._evolve import FitResult
+from ..engine._evolve import STRAY, FitResult
 
 __all__ = ["OUTLIER_REACH", "fit_robust", "suspect_points"]
 
@@ -87,7 +87,8 @@ def fit_robust(data: Tensor, tol: float, closed: bool, fit_points, scale: float,
     outlier = distances > scale
     rest = distances[~outlier]
     max_error = float(rest.max()) if rest.numel() else 0.0
-    converged = bool(rest.numel()) and max_error <= tol
+    # A curve that strays from the inliers (inner.reason STRAY) is no fit of the rest either.
+    converged = bool(rest.numel()) and max_error <= tol and inner.reason != STRAY
     reason = "tolerance" if converged else (inner.reason if inner.reason != "tolerance" else "outliers")
     out = FitResult(inner.curve, max_error, float(rest.mean()) if rest.numel() else 0.0, converged,
                     inner.history, reason, inner.nfe, time.perf_counter() - started, t, distances,
