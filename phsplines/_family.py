@@ -128,7 +128,7 @@ class PHSplineFamily(ShapeFamily):
         return cls(int(spec["order"]), spec["knots"])
 
     def __eq__(self, other) -> bool:
-        return (isinstance(other, PHSplineFamily) and other.order == self.order
+        return (type(other) is type(self) and other.order == self.order
                 and np.array_equal(other._knots, self._knots))
 
     def __hash__(self) -> int:
@@ -202,6 +202,11 @@ class PHSplineFamily(ShapeFamily):
         return out.scatter_add(1, c["local"][j], local)
 
     # ---------------------------------------------------------- span polynomials
+    def widths(self, s: Tensor) -> Tensor:
+        """The spans' knot widths ``h_j (S,)`` of the state ``s`` (the family's own; a
+        family whose knots are shape parameters reads them from ``s``)."""
+        return self._c(s)["width"]
+
     def _preimage_polys(self, s: Tensor) -> tuple[Tensor, Tensor]:
         """Local power coefficients of α and β on every span, ``(S, k)`` each."""
         c = self._c(s)
@@ -219,7 +224,7 @@ class PHSplineFamily(ShapeFamily):
         aa = torch.einsum("jq,jr,qrp->jp", a, a, conv)
         bb = torch.einsum("jq,jr,qrp->jp", b, b, conv)
         ab = torch.einsum("jq,jr,qrp->jp", a, b, conv)
-        hodo = c["width"][:, None, None] * torch.stack([aa - bb, 2.0 * ab], dim=-1)
+        hodo = self.widths(s)[:, None, None] * torch.stack([aa - bb, 2.0 * ab], dim=-1)
         rise = _integrate(hodo, dim=1)
         step = rise.sum(dim=1)
         start = s[:2] + torch.cat([step.new_zeros(1, 2), step.cumsum(0)[:-1]], dim=0)
@@ -270,8 +275,7 @@ class PHSplineFamily(ShapeFamily):
 
     def arc_length(self, s: Tensor, t: Tensor) -> Tensor:
         """Arc length from the start to ``t (N,)`` (a polynomial per span, eq. 27): ``(N,)``."""
-        c = self._c(s)
-        rise = c["width"][:, None] * _integrate(self._speed_polys(s), dim=1)
+        rise = self.widths(s)[:, None] * _integrate(self._speed_polys(s), dim=1)
         full = rise.sum(1)
         before = torch.cat([full.new_zeros(1), full.cumsum(0)[:-1]])
         j, w = self.locate(t)
@@ -279,10 +283,9 @@ class PHSplineFamily(ShapeFamily):
 
     def length(self, s: Tensor) -> Tensor:
         """Total arc length (eq. 27), a quadratic form in the coefficients: scalar."""
-        c = self._c(s)
         sig = self._speed_polys(s)
         inv = 1.0 / torch.arange(1, sig.shape[1] + 1, dtype=s.dtype, device=s.device)
-        return (c["width"] * (sig * inv).sum(1)).sum()
+        return (self.widths(s) * (sig * inv).sum(1)).sum()
 
     def _basis_moments(self, s: Tensor) -> Tensor:
         """``2 h_j ∫_0^w N_a (α, β) dw`` as power coefficients in ``w``: ``(S, k, 2k, 2)``."""
@@ -290,16 +293,19 @@ class PHSplineFamily(ShapeFamily):
         a, b = self._preimage_polys(s)
         pre = torch.stack([a, b], dim=-1)
         prod = torch.einsum("jaq,jrd,qrp->japd", c["basis"], pre, c["conv"])
-        return 2.0 * c["width"][:, None, None, None] * _integrate(prod, dim=2)
+        return 2.0 * self.widths(s)[:, None, None, None] * _integrate(prod, dim=2)
 
     def length_gradient(self, s: Tensor) -> Tensor:
         """∇L (eq. 28): ``∂L/∂α_i = 2 ∫ N_i α``, ``∂L/∂β_i = 2 ∫ N_i β``; ``(P,)``."""
+        grad = self._coefficient_length_gradient(s)
+        return torch.cat([s.new_zeros(2), grad[0], grad[1]])
+
+    def _coefficient_length_gradient(self, s: Tensor) -> Tensor:
+        """``(2, n)``: ∂L/∂α_i and ∂L/∂β_i of the preimage's B-spline coefficients."""
         c = self._c(s)
         full = self._basis_moments(s).sum(2)  # (S, k, 2)
-        n = self.num_coefs
-        grad = s.new_zeros(2, n)
-        grad = grad.index_add(1, c["local"].reshape(-1), full.reshape(-1, 2).T)
-        return torch.cat([s.new_zeros(2), grad[0], grad[1]])
+        grad = s.new_zeros(2, self.num_coefs)
+        return grad.index_add(1, c["local"].reshape(-1), full.reshape(-1, 2).T)
 
     def jacobian(self, s: Tensor, t: Tensor) -> LocalJacobian:
         """∂x/∂s (eq. 24) at fixed ``t (N,)``.
@@ -308,8 +314,19 @@ class PHSplineFamily(ShapeFamily):
         left): every point depends on all coefficients whose support starts before it, so
         the rows are dense: ``values (N, 2, P)``, ``index = arange(P)``.
         """
+        p = self.num_params
+        d_alpha = self._coefficient_derivatives(s, t)
+        d_beta = torch.stack([-d_alpha[..., 1], d_alpha[..., 0]], dim=-1)
+        eye = torch.eye(2, dtype=s.dtype, device=s.device).expand(t.shape[0], 2, 2)
+        values = torch.cat([eye, d_alpha.transpose(1, 2), d_beta.transpose(1, 2)], dim=2)
+        index = torch.arange(p, device=s.device).expand(t.shape[0], p)
+        return LocalJacobian(values, index, p)
+
+    def _coefficient_derivatives(self, s: Tensor, t: Tensor) -> Tensor:
+        """``(N, n, 2)``: ∂x(t)/∂α_i of the preimage's B-spline coefficients (∂x/∂β_i is
+        the same vector turned left)."""
         c = self._c(s)
-        n, p = self.num_coefs, self.num_params
+        n = self.num_coefs
         moments = self._basis_moments(s)  # (S, k, 2k, 2)
         full = moments.sum(2)  # (S, k, 2)
         nseg = self.num_segments
@@ -318,12 +335,7 @@ class PHSplineFamily(ShapeFamily):
         before = torch.cat([per_span.new_zeros(1, n, 2), per_span.cumsum(0)[:-1]], dim=0)
         j, w = self.locate(t)
         partial = _poly_eval(moments[j].transpose(1, 2), w)  # (N, k, 2)
-        d_alpha = before[j].scatter_add(1, c["local"][j][:, :, None].expand(-1, -1, 2), partial)
-        d_beta = torch.stack([-d_alpha[..., 1], d_alpha[..., 0]], dim=-1)
-        eye = torch.eye(2, dtype=s.dtype, device=s.device).expand(t.shape[0], 2, 2)
-        values = torch.cat([eye, d_alpha.transpose(1, 2), d_beta.transpose(1, 2)], dim=2)
-        index = torch.arange(p, device=s.device).expand(t.shape[0], p)
-        return LocalJacobian(values, index, p)
+        return before[j].scatter_add(1, c["local"][j][:, :, None].expand(-1, -1, 2), partial)
 
     def bezier_control_points(self, s: Tensor) -> Tensor:
         """Bézier control points of every span, ``(S, 2k, 2)`` (degree ``2k − 1``)."""
@@ -508,9 +520,9 @@ class PHSplineFamily(ShapeFamily):
             jac = self.jacobian(s, t).dense()  # (N, 2, P)
             lhs = (root[:, None, None] * jac).reshape(-1, self.num_params)
             rhs = (root[:, None] * res).reshape(-1, 1)
-            # A light ridge keeps directions no sample sees (none, normally) at rest.
-            ridge = 1e-10 * float((lhs * lhs).sum() / self.num_params) ** 0.5
-            eye = ridge * torch.eye(self.num_params, dtype=s.dtype, device=s.device)
+            # A light ridge, in each column's own units (x0 is a length, the coefficients
+            # root lengths: one ridge for all made the steps depend on the data's scale).
+            eye = torch.diag(1e-10 * lhs.norm(dim=0))
             zero = rhs.new_zeros(self.num_params, 1)
             step = least_squares(torch.cat([lhs, eye]), torch.cat([rhs, zero]))[:, 0]
             if not bool(torch.isfinite(step).all()):
