@@ -13,9 +13,10 @@ from evolution.engine import (EXPLICIT, EvolutionResult, FitResult, Stopping, as
 from evolution.fitting import OUTLIER_REACH, continue_on, fit_robust, fit_with_corners, segment_runs
 from evolution.fitting import fit as evolution_fit
 
+from ._closed import MIN_CLOSED_SPANS, ClosedPHSplineFamily
 from ._family import PHSplineFamily
 from ._field import SPAN_POINTS, _field, subsample
-from ._knots import shape_knots
+from ._knots import shape_breaks, shape_knots
 from ._module import PHSpline
 from ._start import LINE_SPANS, _refined_tangent, _staged_line, initial_line
 
@@ -29,10 +30,22 @@ SEARCH_POINTS = 1000
 #: Default ``tol`` for placing the knots of a shape-driven start when ``fit`` gets no
 #: tolerance: a fraction of :func:`evolution.extent`, as ``arcsplines.fit``'s default tol.
 DEFAULT_SHAPE_TOL = 1e-3
+#: The tangent start is split where it misses the data by more than this fraction of
+#: the extent (and the tolerance) before evolving; a given topology's only where it
+#: misses by more than :data:`GIVEN_START_SPLIT`.
+START_SPLIT = 0.02
+GIVEN_START_SPLIT = 0.1
+#: A tolerance below this fraction of the extent is met by few spans only where the data
+#: are sampled from a PH spline: a shape-driven fit first looks for that spline
+#: (``_member_probe``: fixed uniform spans, up to as many as the shape asks for at
+#: :data:`PROBE_SHAPE_TOL`, :data:`PROBE_STEPS` steps each).
+EXACT_TOL = 1e-6
+PROBE_SHAPE_TOL = 1e-4
+PROBE_STEPS = 40
 
 
 def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[float] = None, *,
-        knots=None, corners: Optional[bool] = None, initial: Union[str, PHSpline] = "tangent",
+        closed: bool = False, knots=None, corners: Optional[bool] = None, initial: Union[str, PHSpline] = "tangent",
         refinement: Optional[str] = None, coarsen: Optional[bool] = None,
         minimax_rounds: Optional[int] = None, coarsen_steps: int = 10,
         search_points: Optional[int] = SEARCH_POINTS, length: Optional[float] = None,
@@ -62,14 +75,21 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         tol: largest allowed orthogonal distance (data units); ``None``: evolve once to a
             stable curve without refinement (a shape-driven start then places its knots
             for ``1e-3`` of :func:`evolution.extent`).
+        closed: the data are a loop (a last point equal to the first is dropped): the
+            curve is a closed PH spline (:class:`ClosedPHSplineFamily`: an (anti)periodic
+            preimage, closed exactly, C¹ at the closure), or with corners a closed
+            composite of open PH splines.  ``knots`` are then the breaks of one period
+            ``(S + 1,)``, and the start is the tangent start (``initial="line"`` is refused).
         corners: split the data at corners (:func:`evolution.segment_runs`) into G1 PH
             splines joined G0 (:func:`evolution.fit_with_corners`; the result's curve is
             then an :class:`evolution.CompositeCurve` and ``result.corners`` lists the
             joints).  Default: yes for a shape-driven start with a tolerance; ``False``
             forces one G1 curve.
-        initial: ``"tangent"`` (default, :func:`initial_tangent`; knots are first inserted
-            where that linear fit misses the data by more than ``max(tol, 2 % of the
-            extent)`` when refinement is on, so that the evolution starts from the right shape),
+        initial: ``"tangent"`` (default, :func:`initial_tangent`; for a topology from the
+            shape, knots are first inserted where that linear fit misses the data by more
+            than ``max(tol, 2 % of the extent)`` when refinement is on, so that the
+            evolution starts from the right shape; a given topology's only where it misses
+            by more than 10 %, as finer spans could not become the spline of that topology),
             ``"line"`` (the paper's, :func:`initial_line`; with more than
             :data:`LINE_SPANS` spans and no ``schedule`` it is evolved as the paper does,
             from two spans up to the topology's by knot insertion, with the length term
@@ -127,16 +147,21 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         :class:`evolution.FitResult` (shared with arcsplines) whose ``curve`` is a
         :class:`PHSpline`.  A warning is issued when ``tol`` is not met.
     """
-    if evolve_options.get("closed"):
-        # Said before any work starts: the engine would refuse the option deep inside.
-        raise ValueError("phsplines.fit fits open curves only: closed=True is not supported for PH "
-                         "splines (arcsplines.fit fits closed curves)")
-    evolve_options.pop("closed", None)
+    closed = bool(closed)
+    if closed and isinstance(initial, str) and initial == "line":
+        raise ValueError("the straight-line start (initial='line') is for open curves; a closed "
+                         "fit starts from the data's tangents (initial='tangent') or a closed PHSpline")
+    if closed and isinstance(initial, PHSpline) and not initial.family.closed:
+        raise ValueError("closed=True needs a closed initial PHSpline (ClosedPHSplineFamily)")
     arguments = {k: v for k, v in locals().items() if k not in ("points", "evolve_options")}
     started = time.perf_counter()
     if corners is not None and not isinstance(corners, bool):
         raise ValueError(f"corners must be None, True or False, got {corners!r}")
     data = as_points(points, dims=(2,), min_points=3)
+    if closed and float((data[0] - data[-1]).norm()) <= 1e-12 * extent(data):
+        data = data[:-1]
+        if data.shape[0] < 3:
+            raise ValueError("points: a closed curve needs at least 3 distinct points")
     shaped = segments is None and knots is None and not isinstance(initial, PHSpline)
     if corners and not shaped:
         raise ValueError("corners need the start from the data's shape (segments=None, knots=None)")
@@ -150,7 +175,7 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         def fit_points(inliers):
             return fit(inliers, **dict(arguments, loss_scale=scale, warn=False), **evolve_options)
 
-        return fit_robust(data, float(tol), False, fit_points, scale, "phsplines.fit", warn, started)
+        return fit_robust(data, float(tol), closed, fit_points, scale, "phsplines.fit", warn, started)
     # Fitted about the first point, moved back at the end: far from the origin the
     # coordinates keep fewer digits of the shape.  (A data point rather than the mean:
     # data translated by an exactly representable offset then give the same centred
@@ -172,7 +197,7 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
                    criterion=criterion, max_steps=max_steps, stall=stall, schedule=schedule,
                    refine=refine, loss=loss, loss_scale=loss_scale, **evolve_options)
     if shaped and corners is not False and tol is not None:
-        runs = segment_runs(data, tol)
+        runs = segment_runs(data, tol, closed=closed)
         corner_points = runs.corner_points.tolist()
         if corner_points:
             if max_move == "auto":
@@ -183,9 +208,9 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
                     points = torch.stack([points[0], 0.5 * (points[0] + points[1]), points[1]])
                 return _fit_piece(points, tol, warn=False, **options)
 
-            return moved(fit_with_corners(data, corner_points, False, piece, tol, "phsplines.fit",
+            return moved(fit_with_corners(data, corner_points, closed, piece, tol, "phsplines.fit",
                                           warn, started, runs.corner_vertices))
-    return moved(_fit_piece(data, tol, segments=segments, order=order, knots=knots, initial=initial,
+    return moved(_fit_piece(data, tol, closed=closed, segments=segments, order=order, knots=knots, initial=initial,
                       refinement=refinement, coarsen=coarsen, minimax_rounds=minimax_rounds,
                       coarsen_steps=coarsen_steps, search_points=search_points, length=length,
                       length_weight=length_weight, tikhonov=tikhonov,
@@ -196,7 +221,7 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
                       **evolve_options))
 
 
-def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, order: int = 2,
+def _fit_piece(data, tol: Optional[float], *, closed: bool = False, segments: Optional[int] = None, order: int = 2,
                knots=None, initial: Union[str, PHSpline] = "tangent",
                refinement: Optional[str] = None, coarsen: Optional[bool] = None,
                minimax_rounds: Optional[int] = None, coarsen_steps: int = 10,
@@ -230,19 +255,24 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
     refining = refine and tol is not None
     coarsen = bool(coarsen) and tol is not None
     m = data.shape[0]
-    staged = dict(order=order, initial=initial, refinement=refinement, coarsen=coarsen,
+    staged = dict(closed=closed, order=order, initial=initial, refinement=refinement, coarsen=coarsen,
                   minimax_rounds=minimax_rounds, coarsen_steps=coarsen_steps, length=length,
                   length_weight=length_weight, tikhonov=tikhonov, normal_weight=normal_weight,
                   end_weight=end_weight, pin_ends=pin_ends, damping=damping, max_move=max_move,
                   method=method, criterion=criterion, max_steps=max_steps, stall=stall,
                   loss=loss, loss_scale=loss_scale, warn=warn, started=started, name=name,
                   **evolve_options)
+    if (shaped and refining and coarsen and tol < EXACT_TOL * size and initial == "tangent"
+            and loss == "l2" and criterion == "max" and schedule is None):
+        found = _member_probe(data, tol, size, staged)
+        if found is not None:
+            return found
     if (shaped and refining and coarsen and search_points is not None and m > search_points
             and schedule is None):
         return _fit_subsampled(data, tol, int(search_points), staged)
     if not shaped:
         family = initial.family if isinstance(initial, PHSpline) else \
-            PHSplineFamily(order, knots, segments=2 if segments is None else segments)
+            _given_topology(closed, order, knots, segments)
         # A given topology is evolved on a subsample first, SPAN_POINTS a span at least:
         # each step costs in proportion to the points (10,000 points from the paper's
         # straight line: 80 steps of 0.26 s on all of them).
@@ -252,12 +282,18 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
             return _fit_subsampled(data, tol, count, staged, segments=segments, knots=knots)
     else:
         knot_tol = tol if tol is not None else DEFAULT_SHAPE_TOL * size
-        family = PHSplineFamily(order, shape_knots(data, knot_tol, order))
+        family = ClosedPHSplineFamily(order, shape_breaks(data, knot_tol, order)) if closed else \
+            PHSplineFamily(order, shape_knots(data, knot_tol, order))
     history, staged_nfe = None, 0
     if isinstance(initial, PHSpline):
         curve0 = initial
     elif initial == "tangent":
-        coarse = max(tol, 0.02 * size) if refining else float("inf")
+        # A given topology is split only where its start misses grossly (there the
+        # evolution folds it into loops); split more finely, it could never become the
+        # spline of those spans that the data may be sampled from (members' starts miss
+        # by up to 6 % of the extent, a 2-span start on a spiral of 1.5 turns by 23 %).
+        coarse = max(tol, (START_SPLIT if shaped else GIVEN_START_SPLIT) * size) if refining \
+            else float("inf")
         curve0 = _refined_tangent(data, family, coarse)
     elif initial == "line" and family.num_segments > LINE_SPANS and schedule is None:
         curve0, history, staged_nfe = _staged_line(
@@ -281,6 +317,42 @@ def _fit_piece(data, tol: Optional[float], *, segments: Optional[int] = None, or
                            schedule=schedule, history=history, **options, **evolve_options)
     result.nfe += staged_nfe
     return fit_result(PHSpline(result.family, result.s), result, started, data, tol, name, warn)
+
+
+def _member_probe(data: Tensor, tol: float, size: float, options: dict) -> Optional[FitResult]:
+    """The fit of the fewest uniform spans that meets a tolerance below
+    :data:`EXACT_TOL` of the extent within :data:`PROBE_STEPS` steps, without refinement,
+    or ``None``: tried for 1, 2, ... spans up to as many as the data's shape asks for at
+    :data:`PROBE_SHAPE_TOL` (``options``: ``_fit_piece``'s).
+
+    So tight a tolerance is met by few spans only where the data are sampled from a PH
+    spline; its spans' knots are found from no start but the tangent start of that
+    topology (the shape-driven knots at the tolerance are hundreds, and a removal of
+    one of them, the knots fixed, cannot take the curve onto the spline of fewer
+    spans).  A search for data of no such spline costs these few fits."""
+    closed, order = options["closed"], options["order"]
+    knot_tol = PROBE_SHAPE_TOL * size
+    most = (ClosedPHSplineFamily(order, shape_breaks(data, knot_tol, order)) if closed else
+            PHSplineFamily(order, shape_knots(data, knot_tol, order))).num_segments
+    probe = dict(options, refinement="paper", coarsen=False, minimax_rounds=0,
+                 max_steps=PROBE_STEPS, warn=False)
+    for count in range(MIN_CLOSED_SPANS if closed else 1, most + 1):
+        result = _fit_piece(data, tol, segments=count, refine=False, search_points=None, **probe)
+        if result.converged:
+            return result
+    return None
+
+
+def _given_topology(closed: bool, order: int, knots, segments: Optional[int]) -> PHSplineFamily:
+    """The family of an explicit topology: ``knots`` (a closed curve's breaks) or
+    ``segments`` uniform spans (default 2, a closed curve's :data:`MIN_CLOSED_SPANS`)."""
+    if closed:
+        count = MIN_CLOSED_SPANS if segments is None else int(segments)
+        if knots is None and count < MIN_CLOSED_SPANS:
+            raise ValueError(f"a closed PH spline needs at least {MIN_CLOSED_SPANS} spans, got "
+                             f"segments={segments}")
+        return ClosedPHSplineFamily(order, knots, segments=count)
+    return PHSplineFamily(order, knots, segments=2 if segments is None else segments)
 
 
 def _fit_subsampled(data: Tensor, tol: float, count: int, options: dict,
@@ -321,7 +393,7 @@ def _carry_over(data: Tensor, tol: float, index: Tensor, first: FitResult,
 
 
 #: ``_fit_piece`` options that are not the engine's.
-_PIECE_ONLY = {"order", "initial", "refinement", "coarsen", "minimax_rounds", "coarsen_steps",
+_PIECE_ONLY = {"closed", "order", "initial", "refinement", "coarsen", "minimax_rounds", "coarsen_steps",
                "length", "length_weight", "tikhonov", "normal_weight", "end_weight",
                "pin_ends", "damping", "max_move", "criterion", "max_steps", "stall", "loss",
                "loss_scale"}

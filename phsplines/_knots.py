@@ -33,7 +33,7 @@ from torch import Tensor
 
 from evolution.fitting import segment_runs
 
-__all__ = ["MAX_SPAN_TURN", "PH_CUBIC_ARC_ERROR", "shape_knots", "span_turn"]
+__all__ = ["MAX_SPAN_TURN", "PH_CUBIC_ARC_ERROR", "shape_breaks", "shape_knots", "span_turn"]
 
 #: ``c`` in ``error ≈ c r θ⁴`` of a least-squares PH cubic span on a circular arc (half the
 #: G1 Hermite interpolant's 0.0027, see the module docstring).
@@ -125,6 +125,14 @@ def shape_knots(data: Tensor, tol: float, order: int = 2, *, fraction: float = 1
         spans = inner.size + 1
     interior = spans * inner / total
     return np.concatenate([np.zeros(order), interior, np.full(order, float(spans))])
+
+
+def shape_breaks(data: Tensor, tol: float, order: int = 2, **options) -> np.ndarray:
+    """The breaks ``(S + 1,)`` of a closed PH spline (:class:`ClosedPHSplineFamily`) for
+    the loop ``data (M, 2)``: :func:`shape_knots` (with ``options``) of the loop cut open
+    at its first point, which closes it; the first point is a break."""
+    knots = shape_knots(torch.cat([data, data[:1]]), tol, order, **options)
+    return knots[order - 1: knots.size - order + 1]
 
 
 def _jump(t_out: Tensor, t_in: Tensor) -> float:

@@ -11,6 +11,7 @@ from torch import Tensor
 from evolution.engine import SegmentStats, StepRecord, Stopping, as_points, least_squares
 from evolution.fitting import fit as evolution_fit
 
+from ._closed import ClosedPHSplineFamily
 from ._family import PHSplineFamily
 from ._field import SPAN_POINTS, _field, subsample
 from ._module import PHSpline
@@ -57,6 +58,10 @@ def initial_tangent(points, family: Optional[PHSplineFamily] = None, *, segments
     """The default initial curve: the preimage fitted to the square roots of the data's
     tangents.
 
+    For a :class:`ClosedPHSplineFamily` the data are a loop (the last point joins the
+    first), the differences wrap around, and the family's sign ``σ`` is the one the
+    square roots' continuous branch takes around the loop (:func:`_closed_tangent`).
+
     The data get chord-length parameters ``u_i`` over the knot domain, and their
     tangents ``h_i ≈ dp/du`` are central differences over ``window`` points.  Because the
     hodograph of a PH curve is ``z²``, the preimage should be ``z(u_i) ≈ √h_i`` (the branch
@@ -78,6 +83,8 @@ def initial_tangent(points, family: Optional[PHSplineFamily] = None, *, segments
     """
     data = as_points(points, dims=(2,), min_points=3)
     fam = _family_for(family, segments, order, knots)
+    if fam.closed:
+        return _closed_tangent(data, fam, window)
     m = data.shape[0]
     step = (data[1:] - data[:-1]).norm(dim=1)
     total = float(step.sum())
@@ -119,6 +126,53 @@ def initial_tangent(points, family: Optional[PHSplineFamily] = None, *, segments
     return PHSpline(fam, torch.cat([offset, s[2:]]))
 
 
+def _closed_tangent(data: Tensor, family: ClosedPHSplineFamily, window: Optional[int]) -> PHSpline:
+    """:func:`initial_tangent` of a loop ``data (M, 2)``: chord-length parameters around
+    the closed polygon, cyclic differences, the preimage ``√h`` fitted by the periodic
+    basis and retracted onto the closing condition (so the start closes exactly).  The
+    branch of ``√h`` that is continuous along the data returns to ``±`` itself after the
+    loop; that sign is the family's (−1 for a loop whose tangent turns once)."""
+    m = data.shape[0]
+    step = (torch.roll(data, -1, 0) - data).norm(dim=1)
+    total = float(step.sum())
+    if not total > 0:
+        raise ValueError("points are all equal: no initial curve")
+    u0, u1 = family.knot_domain
+    period = u1 - u0
+    u = u0 + period * torch.cat([step.new_zeros(1), step.cumsum(0)[:-1]]) / total
+    if window is None:
+        window = max(1, m // (8 * (family.num_segments + family.order)))
+    idx = torch.arange(m, device=data.device)
+    ahead, behind = (idx + window) % m, (idx - window) % m
+    du = torch.remainder(u[ahead] - u[behind], period).clamp(min=torch.finfo(data.dtype).tiny)
+    h = (data[ahead] - data[behind]) / du[:, None]
+    z = torch.sqrt(torch.complex(h[:, 0], h[:, 1]))
+    turn = (z[1:] * z[:-1].conj()).real
+    flips = torch.where(turn < 0, -1.0, 1.0).to(data.dtype)
+    z = z * torch.cat([flips.new_ones(1), flips.cumprod(0)])
+    sign = 1 if float((z[0] * z[-1].conj()).real) >= 0 else -1
+    if sign != family.sign:
+        family = ClosedPHSplineFamily(family.order, family.breaks, sign=sign)
+    t = family.curve_parameter(u)
+    basis = family.basis_matrix(t, data.dtype)  # (M, S)
+    n = family.spans
+    # The light first-difference penalty of the open start, around the loop (c_S = σ c_0).
+    diff = torch.zeros(n, n, dtype=data.dtype, device=data.device)
+    ar = torch.arange(n, device=data.device)
+    diff[ar, ar] = -1.0
+    diff[ar[:-1], ar[:-1] + 1] = 1.0
+    diff[n - 1, 0] += float(sign)
+    lhs = torch.cat([basis, (1e-3 * (m / n) ** 0.5) * diff])
+    rhs = torch.cat([torch.stack([z.real, z.imag], dim=1).to(data.dtype), data.new_zeros(n, 2)])
+    coef = least_squares(lhs, rhs)
+    family, s = family.rechart(torch.cat([data.new_zeros(2), coef[:, 0], coef[:, 1]]))
+    if not family.is_valid(s):
+        raise ValueError("no closed initial curve for these points: the preimage fitted to "
+                         "their tangents vanishes on the closing condition")
+    offset = (data - family.points(s, t)).mean(0)
+    return PHSpline(family, torch.cat([offset, s[2:]]))
+
+
 def _refined_tangent(data: Tensor, family: PHSplineFamily, threshold: float) -> PHSpline:
     """:func:`initial_tangent`, refitted after splitting the spans where it misses the
     data by more than ``threshold`` (a linear solve each time, far cheaper than
@@ -130,7 +184,7 @@ def _refined_tangent(data: Tensor, family: PHSplineFamily, threshold: float) -> 
             break
         stats = SegmentStats.of(family, t, dist)
         chosen = family.select_refinement(stats, stats.error_max > threshold)
-        family = family.refine(curve.s.detach(), chosen)[0]
+        family = curve.family.refine(curve.s.detach(), chosen)[0]
         curve = initial_tangent(data, family)
     return curve
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from contract import FamilyCase
-from phsplines import PHSplineFamily
+from phsplines import ClosedPHSplineFamily, PHSplineFamily
 
 
 def _state(family: PHSplineFamily) -> torch.Tensor:
@@ -37,4 +37,25 @@ CASES: list[FamilyCase] = [
     _case("ph-cubic-4", PHSplineFamily(2, segments=4), [1, 3], seed=1),
     _case("ph-order3-nonuniform", PHSplineFamily(3, [0, 0, 0, 0.5, 1.7, 2.2, 3, 3, 3]), [0, 2],
           seed=2),
+]
+
+
+def _loop_state(family) -> torch.Tensor:
+    """A closed curve through the retraction: an oval (preimage ``e^{iπu/U} + 0.3 e^{−iπu/U}``,
+    anti-periodic) with a gentle wobble, moved onto the closing surface."""
+    u = torch.tensor(family.breaks[:-1], dtype=torch.float64)
+    phase = torch.pi * (u - family.breaks[0]) / (family.breaks[-1] - family.breaks[0])
+    z = torch.exp(1j * phase) + 0.3 * torch.exp(-1j * phase) + 0.05j * torch.cos(3 * phase)
+    s = torch.cat([torch.tensor([0.3, -0.2], dtype=torch.float64), z.real, z.imag])
+    return family.rechart(s)[1]
+
+
+def _closed_case(name, family, refine_segments, seed, **kw) -> FamilyCase:
+    return FamilyCase(name, family, _loop_state(family), refine_segments,
+                      _perturbation(family.num_params, seed), **kw)
+
+
+CASES += [
+    _closed_case("ph-closed-cubic-6", ClosedPHSplineFamily(2, [0, 1, 1.8, 3, 4, 4.5, 6]), [0, 5], seed=3),
+    _closed_case("ph-closed-order3-5", ClosedPHSplineFamily(3, segments=5), [1, 4], seed=4),
 ]

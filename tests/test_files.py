@@ -71,6 +71,7 @@ def fits():
         "glyph": (_glyph(), arcsplines.fit(_glyph(), tol=TOL)),
         "helix": (helix, arcsplines.fit(helix, tol=TOL)),
         "ph": (_sine(), phsplines.fit(_sine(), tol=TOL)),
+        "ph-closed": (_rounded_rectangle(), phsplines.fit(_rounded_rectangle(), tol=TOL, closed=True)),
     }
 
 
@@ -114,12 +115,12 @@ def test_read_points_names_the_problem(tmp_path, text, message):
 
 
 # ------------------------------------------------------------------------ JSON, torch
-@pytest.mark.parametrize("name", ["sine", "rect", "glyph", "helix", "ph"])
+@pytest.mark.parametrize("name", ["sine", "rect", "glyph", "helix", "ph", "ph-closed"])
 def test_json_round_trip_is_exact(fits, name, tmp_path):
     points, result = fits[name]
     path = tmp_path / "curve.json"
     evolution.save_curve(result.curve, path, tolerance=TOL)
-    load = phsplines.load if name == "ph" else arcsplines.load
+    load = phsplines.load if name.startswith("ph") else arcsplines.load
     again = load(path)
     assert type(again) is type(result.curve)
     assert torch.equal(again.s, result.curve.s)
@@ -332,8 +333,16 @@ def test_console_script_is_installed(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "within tol" in done.stdout and (tmp_path / "s.svg").exists()
-    done = subprocess.run([str(script), "fit", str(data), "--closed"], capture_output=True, text=True,
-                          timeout=120)
+    loop = tmp_path / "loop.txt"
+    np.savetxt(loop, _rounded_rectangle().numpy())
+    done = subprocess.run([str(script), "fit", str(loop), "--closed", "--tol", str(TOL),
+                           "-o", str(tmp_path / "loop.json"), "-o", str(tmp_path / "loop.svg")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    (curve,) = phsplines.load(tmp_path / "loop.json")
+    assert curve.closed and "Z" in (tmp_path / "loop.svg").read_text()
+    done = subprocess.run([str(script), "fit", str(tmp_path / "missing.txt")], capture_output=True,
+                          text=True, timeout=120)
     assert done.returncode == 2 and done.stderr.count("\n") == 1
 
 

@@ -166,6 +166,9 @@ def test_foot_points_against_dense_sampling(name, family, s):
     for i in range(data.shape[0]):
         assert float(ours[i]) <= brent(i, float(nearest[i]) * step) + 1e-12
         assert float(ours[i]) <= brent(i, float(t[i])) + 1e-12
+    assert (t >= 0).all() and (t <= family.num_segments).all()
+    if family.closed:  # no ends: t = 0 and t = S are one point
+        return
     # a point whose nearest sample is a curve end has its foot exactly there
     at_start, at_end = nearest == 0, nearest == dense.shape[0] - 1
     assert (t[at_start] == 0.0).all() and (t[at_end] == float(family.num_segments)).all()
@@ -303,15 +306,6 @@ def test_module_interface():
 def test_bad_input_names_the_problem(points, words):
     with pytest.raises(ValueError, match=words):
         phsplines.fit(points)
-
-
-def test_closed_curves_are_refused_before_any_work():
-    # Not yet a PH family (issue 26): said at once, not from inside the engine.
-    phi = torch.linspace(0, 2 * math.pi, 60, dtype=torch.float64)[:-1]
-    ellipse = torch.stack([3 * torch.cos(phi), torch.sin(phi)], 1)
-    with pytest.raises(ValueError, match="open curves only"):
-        phsplines.fit(ellipse, tol=0.025, closed=True)
-    assert phsplines.fit(ellipse[:30], tol=0.025, closed=False).converged
 
 
 @pytest.mark.parametrize("kwargs,words", [

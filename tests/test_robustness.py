@@ -38,11 +38,18 @@ def conical_spiral(count: int = 300) -> torch.Tensor:
     return exact_shape(torch.stack([r * torch.cos(t), r * torch.sin(t), 0.3 * t ** 1.3], 1))
 
 
+def wobbly_oval(count: int = 160) -> torch.Tensor:
+    """A closed loop (no repeated point)."""
+    t = torch.linspace(0, 2 * math.pi, count + 1, dtype=F64)[:-1]
+    return exact_shape(torch.stack([1.5 * torch.cos(t), 0.8 * torch.sin(t) + 0.1 * torch.sin(3 * t)], 1))
+
+
 #: name: (fit, data, tolerance)
 FITS = {
     "arcs-plane": (arcsplines.fit, sine_arc, 1e-4),
     "arcs-space": (arcsplines.fit, conical_spiral, 3e-3),
     "ph": (phsplines.fit, sine_arc, 1e-3),
+    "ph-closed": (functools.partial(phsplines.fit, closed=True), wobbly_oval, 2e-3),
 }
 
 

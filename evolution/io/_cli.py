@@ -16,6 +16,7 @@ from typing import Callable
 
 import torch
 
+from ..engine import densify
 from ._export import write_dxf, write_svg
 from ._files import read_points, save_curves
 from ._many import fit_many
@@ -98,7 +99,7 @@ def _parser(name: str, family_help: str) -> argparse.ArgumentParser:
 
 
 def main(argv=None, *, name: str, fit: Callable, family_help: str,
-         segments: Callable[[int], dict], closable: bool = True) -> int:
+         segments: Callable[[int], dict], closable: bool = True, arcs: bool = True) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``) for one family.
 
     Args:
@@ -106,16 +107,17 @@ def main(argv=None, *, name: str, fit: Callable, family_help: str,
         fit: the family's ``fit``.
         family_help: what the family fits, for ``--help``.
         segments: the ``fit`` options that start from ``--segments N`` segments.
-        closable: the family fits closed curves, with arcs (else ``--closed`` is refused,
-            and G-code is welded G0 only: the tool paths' pieces are checked and written
-            as arcs and lines, which such a family's G1 curves are not).
+        closable: the family fits closed curves (else ``--closed`` is refused).
+        arcs: the family's curves are arcs and lines (else G-code is welded G0 only: the
+            tool paths' pieces are checked and written as arcs and lines, which such a
+            family's G1 curves are not).
 
     Returns:
         The exit status (see the module's docstring).
     """
     args = _parser(name, family_help).parse_args(argv)
     try:
-        return _fit_command(args, name, fit, segments, closable)
+        return _fit_command(args, name, fit, segments, closable, arcs)
     except (_Fail, ValueError, OSError) as error:
         message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         print(f"{name}: error: {message}", file=sys.stderr)
@@ -126,7 +128,7 @@ def main(argv=None, *, name: str, fit: Callable, family_help: str,
 
 
 def _fit_command(args, name: str, fit: Callable, segments: Callable[[int], dict],
-                 closable: bool) -> int:
+                 closable: bool, arcs: bool) -> int:
     source = Path(args.input)
     if not source.exists():
         raise _Fail(f"{source}: no such file")
@@ -150,7 +152,7 @@ def _fit_command(args, name: str, fit: Callable, segments: Callable[[int], dict]
         options.update(segments(args.segments))
     tol = GCODE_TOL if gcode and args.tol is None else args.tol
     if gcode:
-        return _weld_command(args, source, name, fit if closable else None, options, tol)
+        return _weld_command(args, source, name, fit if arcs else None, options, tol)
     point_sets = read_points(source)
     closed = [args.closed] * len(point_sets)
     if point_sets[0].shape[1] == 3 and any(Path(o).suffix.lower() == ".svg" for o in args.output):
@@ -197,8 +199,13 @@ def _checked(results, point_sets, closed, tol):
         vertices = points.detach().cpu().double().numpy()
         if shut:
             vertices = np.concatenate([vertices, vertices[:1]])
-        ok = result.converged and all(p["kind"] in ("line", "arc") for p in pieces) and \
-            max(deviation_both_ways(_numpy_pieces(pieces), vertices, tol)) <= tol
+        if all(p["kind"] in ("line", "arc") for p in pieces):
+            ok = result.converged and max(deviation_both_ways(_numpy_pieces(pieces), vertices, tol)) <= tol
+        else:
+            # Polynomial spans (PH splines): the curve's own stray from the polyline, and
+            # the polyline's distance to the curve, sampled a quarter tol apart.
+            along = densify(points, 0.25 * tol, closed=bool(shut))
+            ok = result.converged and max(result.stray, float(result.curve.closest(along)[2].detach().max())) <= tol
         if ok:
             drawn.append(pieces)
             notes.append("")
@@ -411,13 +418,13 @@ class FamilyTools:
     Args:
         fit: the family's ``fit``.
         types: curve type names to ``(curve class, family class)`` (for loading).
-        name, family_help, segments, closable: as :func:`main` takes them.
+        name, family_help, segments, closable, arcs: as :func:`main` takes them.
     """
 
     def __init__(self, fit: Callable, types: dict, *, name: str, family_help: str,
-                 segments: Callable[[int], dict], closable: bool = True):
+                 segments: Callable[[int], dict], closable: bool = True, arcs: bool = True):
         self.fit, self.types, self.name = fit, dict(types), name
-        self.family_help, self.segments, self.closable = family_help, segments, closable
+        self.family_help, self.segments, self.closable, self.arcs = family_help, segments, closable, arcs
 
     def load(self, source):
         """The curve (a :class:`CompositeCurve` of them with corners; a list for a file of
@@ -446,4 +453,4 @@ class FamilyTools:
     def main(self, argv=None) -> int:
         """``<name> fit INPUT -o OUTPUT --tol T ...``: the command line (``--help``)."""
         return main(argv, name=self.name, fit=self.fit, family_help=self.family_help,
-                    segments=self.segments, closable=self.closable)
+                    segments=self.segments, closable=self.closable, arcs=self.arcs)
