@@ -40,6 +40,9 @@ def initial_line(points, family: Optional[PHSplineFamily] = None, *, segments: i
     """
     data = as_points(points, dims=(2,), min_points=2)
     fam = _family_for(family, segments, order, knots)
+    if fam.closed:
+        raise ValueError("initial_line is a straight, open curve: a closed family starts from "
+                         "initial_tangent")
     first = data[0]
     chord = data[-1] - first
     if not float(chord.norm()) > 0:  # closed or returning data: aim at the farthest point

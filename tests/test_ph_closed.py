@@ -160,3 +160,5 @@ def test_a_closed_family_has_no_ends_to_pin():
     s = family.rechart(torch.tensor([0, 0, 1, 0, -1, 0, 0, 1, 0, -1], dtype=F64))[1]
     with pytest.raises(ValueError, match="closed"):
         family.with_ends(s, torch.zeros(2, dtype=F64))
+    with pytest.raises(ValueError, match="closed family"):
+        phsplines.initial_line(oval(), family)
