@@ -1,7 +1,8 @@
 """The comparison bench: arc splines, PH splines and scipy's splprep on built-in shapes.
 
-Every shape of :mod:`experiments.bench_shapes` is fitted to one tolerance (a fraction of
-its bounding-box diagonal) by
+Every shape of :mod:`experiments.bench_shapes` (open paths, and closed loops: a circle,
+an ellipse, a rounded rectangle) is fitted to one tolerance (a fraction of its
+bounding-box diagonal), a loop as a closed curve (``closed=True``; splprep ``per=1``), by
 
 - ``arcs``: ``arcsplines.fit(points, tol)`` with the library's defaults (a start from the
   data's shape, one segment per run that one arc holds; bulk refinement, coarsening,
@@ -42,6 +43,7 @@ import warnings
 
 import matplotlib.pyplot as plt
 import numpy as np
+import torch
 
 import arcsplines
 import phsplines
@@ -52,7 +54,7 @@ from .bench_shapes import SHAPES
 
 METHODS = ["arcs", "arcs-2p", "ph", "splprep"]
 COLOURS = {"arcs": "tab:red", "arcs-2p": "tab:orange", "ph": "tab:blue", "splprep": "tab:green"}
-QUICK_SHAPES = ["two_arcs", "corner"]
+QUICK_SHAPES = ["two_arcs", "corner", "circle"]
 
 
 class _Trace:
@@ -73,38 +75,46 @@ class _Trace:
         return sorted(best.items())
 
 
-def _evolution_row(result, data, tol, samples):
+def _polyline(data, closed: bool):
+    """The data polyline, back to the first point for a loop."""
+    return torch.cat([data, data[:1]]) if closed else data
+
+
+def _evolution_row(result, data, tol, samples, closed):
     dist = measure.module_distances(result.curve, data, samples)
     worst, rms = measure.summary(dist)
-    exc = measure.excursion(*measure.module_curve(result.curve), data)
+    exc = measure.excursion(*measure.module_curve(result.curve), _polyline(data, closed))
     return dict(params=int(result.curve.s.numel()), segments=int(result.curve.num_segments),
                 max_err=worst, rms_err=rms, max_over_tol=worst / tol, rms_over_tol=rms / tol,
                 excursion_over_tol=exc / tol, steps=int(result.steps), evaluations=int(result.nfe),
                 seconds=float(result.seconds), converged=bool(result.converged),
-                reason=result.reason, dense_vs_library=worst / result.max_error - 1)
+                reason=result.reason, library_max_err=float(result.max_error),
+                dense_vs_library=worst / result.max_error - 1 if result.max_error > 0 else float("inf"))
 
 
-def fit_arcs(data, tol, primaries, max_steps, samples):
+def fit_arcs(data, tol, primaries, max_steps, samples, closed=False):
     trace = _Trace()
     result = arcsplines.fit(data, tol=tol, primary_arcs=primaries, max_steps=max_steps,
-                            observer=trace, warn=False)
-    return _evolution_row(result, data, tol, samples), result, trace
+                            observer=trace, warn=False, closed=closed)
+    return _evolution_row(result, data, tol, samples, closed), result, trace
 
 
-def fit_ph(data, tol, max_steps, samples):
+def fit_ph(data, tol, max_steps, samples, closed=False):
     trace = _Trace()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # non-convergence is in the table
-        result = phsplines.fit(data, tol=tol, max_steps=max_steps, observer=trace)
-    return _evolution_row(result, data, tol, samples), result, trace
+        result = phsplines.fit(data, tol=tol, max_steps=max_steps, observer=trace, closed=closed)
+    return _evolution_row(result, data, tol, samples, closed), result, trace
 
 
-def _splprep(data, s):
+def _splprep(data, s, closed=False):
     from scipy.interpolate import splprep
 
+    points = _polyline(data, closed)  # periodic: the first point repeated at the end
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # FITPACK's warnings show up as ier below
-        (tck, _), _, ier, _ = splprep(data.numpy().T, s=s, k=3, full_output=True, quiet=1)
+        (tck, _), _, ier, _ = splprep(points.numpy().T, s=s, k=3, per=int(closed),
+                                      full_output=True, quiet=1)
     return tck, ier
 
 
@@ -115,7 +125,7 @@ def _splprep_params(tck) -> tuple[int, int]:
     return 2 * coefs + interior, len(np.unique(knots)) - 1
 
 
-def fit_splprep(data, tol, iterations, samples, search_samples=4001):
+def fit_splprep(data, tol, iterations, samples, search_samples=4001, closed=False):
     """Bisect log s for the largest smoothing whose max orthogonal error meets ``tol``
     (the search measures with ``search_samples``, a looser upper bound than the final
     measure, so a trial it accepts truly meets the tolerance)."""
@@ -125,7 +135,7 @@ def fit_splprep(data, tol, iterations, samples, search_samples=4001):
     trials = []
 
     def error(s):
-        tck, ier = _splprep(data, s)
+        tck, ier = _splprep(data, s, closed)
         worst = float(measure.curve_distances(*measure.splprep_curve(tck), data, search_samples).max())
         trials.append((s, *_splprep_params(tck), worst, ier))
         return worst, tck
@@ -151,12 +161,13 @@ def fit_splprep(data, tol, iterations, samples, search_samples=4001):
     s, tck = best
     dist = measure.curve_distances(*measure.splprep_curve(tck), data, samples)
     worst, rms = measure.summary(dist)
-    exc = measure.excursion(*measure.splprep_curve(tck), data)
+    exc = measure.excursion(*measure.splprep_curve(tck), _polyline(data, closed))
     params, segments = _splprep_params(tck)
     row = dict(params=params, segments=segments, max_err=worst, rms_err=rms,
                max_over_tol=worst / tol, rms_over_tol=rms / tol, excursion_over_tol=exc / tol,
                steps=len(trials), evaluations=len(trials), seconds=time.perf_counter() - started,
-               converged=bool(worst <= tol), reason=f"s={s:.3g}", dense_vs_library=float("nan"))
+               converged=bool(worst <= tol), reason=f"s={s:.3g}", library_max_err=float("nan"),
+               dense_vs_library=float("nan"))
     return row, trials
 
 
@@ -183,15 +194,17 @@ def main(argv=None):
         data = shape.points()
         tol = shape.tol(data)
         runs = {}
-        row, res, trace = fit_arcs(data, tol, None, arc_steps, samples)
+        closed = shape.closed
+        row, res, trace = fit_arcs(data, tol, None, arc_steps, samples, closed)
         runs["arcs"] = (row, res.history, trace.per_topology())
-        row, res, trace = fit_arcs(data, tol, 2, arc_steps, samples)
+        row, res, trace = fit_arcs(data, tol, 2, arc_steps, samples, closed)
         runs["arcs-2p"] = (row, res.history, trace.per_topology())
-        row, res, trace = fit_ph(data, tol, ph_steps, samples)
+        row, res, trace = fit_ph(data, tol, ph_steps, samples, closed)
         runs["ph"] = (row, res.history, trace.per_topology())
-        row, trials = fit_splprep(data, tol, iterations, samples)
+        row, trials = fit_splprep(data, tol, iterations, samples, closed=closed)
         runs["splprep"] = (row, None, trials)
         record[name] = dict(points=int(data.shape[0]), tol=tol, tol_rel=shape.tol_rel, note=shape.note,
+                            closed=closed,
                             runs={k: dict(row=v[0], history=v[1], trace=v[2]) for k, v in runs.items()})
         for method, (row, _, _) in runs.items():
             table[f"{method} / {name}"] = dict(method=method, shape=name, **row)

@@ -10,7 +10,8 @@ arc, straight runs by their end points).  Methods:
   pieces: ``curve.pieces()`` (consecutive segments on one circle or line merged) where
   the library has it, else ``curve.segments()``; G0 corners: ``result.corners`` (curve
   parameters) where the library has it, else none;
-- ``ph``: ``phsplines.fit(points, tol=tol)`` (planar open shapes only); pieces: spans;
+- ``ph``: ``phsplines.fit(points, tol=tol, closed=closed)`` (planar shapes; a closed
+  shape is a closed PH spline, or with corners a closed composite); pieces: spans;
 - ``greedy``: :func:`experiments.greedy_arcs.greedy_arcs`, the baseline (G0 arcs and
   lines, steps = run checks).
 
@@ -29,8 +30,9 @@ Goal: our piece count at or below the greedy one on every noise-free planar shap
 
     python -m experiments.bench_arccount [--quick] [--out results]
 
-writes ``results/bench_arccount/bench_arccount.json`` and two figures,
-``bench_arccount.png`` (the ``arcs`` fits) and ``bench_arccount_greedy.png``.
+writes ``results/bench_arccount/bench_arccount.json`` and three figures,
+``bench_arccount.png`` (the ``arcs`` fits), ``bench_arccount_greedy.png`` and
+``bench_arccount_ph.png``.
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ QUICK_SHAPES = ["slicer_two_arcs", "circle", "rounded_rect"]
 QUICK_MAX_STEPS = 60
 #: A joint whose tangent turns by more than this many degrees counts as a kink.
 KINK_DEGREES = 1.0
-ARC_COLOUR, LINE_COLOUR = "tab:red", "tab:blue"
+ARC_COLOUR, LINE_COLOUR, PH_COLOUR = "tab:red", "tab:blue", "tab:purple"
 
 
 # ---------------------------------------------------------------- measuring a curve
@@ -153,15 +155,16 @@ def run_arcs(shape: Shape, data, max_steps: int | None) -> tuple[dict, dict]:
 
 
 def run_ph(shape: Shape, data, max_steps: int | None) -> tuple[dict, dict]:
-    """Row and plot payload of ``phsplines.fit`` with its defaults (planar open shapes)."""
+    """Row and plot payload of ``phsplines.fit`` with its defaults (planar shapes)."""
     extra = {} if max_steps is None else dict(max_steps=max_steps)
-    result, caught, seconds = _fit_with_warnings(lambda: phsplines.fit(data, tol=shape.tol, **extra))
+    result, caught, seconds = _fit_with_warnings(
+        lambda: phsplines.fit(data, tol=shape.tol, closed=shape.closed, **extra))
     curve = result.curve
     corners = tuple(float(c) for c in result.corners)
-    jump, kinks = _module_tangent_jumps(curve, corners, False)
+    jump, kinks = _module_tangent_jumps(curve, corners, shape.closed)
     evaluate, domain = measure.module_curve(curve)
     row = dict(pieces=int(curve.num_segments), segments=int(curve.num_segments), arcs=None, lines=None,
-               **_measure_curve(evaluate, domain, curve.num_segments, data, False, shape.tol),
+               **_measure_curve(evaluate, domain, curve.num_segments, data, shape.closed, shape.tol),
                library_max_over_tol=float(result.max_error) / shape.tol,
                max_jump_deg=jump, kinks=kinks, corners=len(corners), steps=int(result.steps),
                seconds=seconds, converged=bool(result.converged), reason=str(result.reason),
@@ -187,8 +190,7 @@ def run_greedy(shape: Shape, data) -> tuple[dict, dict]:
 
 
 def _methods_for(shape: Shape) -> list[str]:
-    planar_open = shape.dim == 2 and not shape.closed
-    return [m for m in METHODS if m != "ph" or planar_open]
+    return [m for m in METHODS if m != "ph" or shape.dim == 2]
 
 
 def run_cell(method: str, shape: Shape, data, max_steps) -> tuple[dict, dict | None]:
@@ -298,6 +300,7 @@ def main(argv=None):
                            summary=summary, seconds=total))
     _plot(shapes, plots, "arcs", out / "bench_arccount.png")
     _plot(shapes, plots, "greedy", out / "bench_arccount_greedy.png")
+    _plot(shapes, plots, "ph", out / "bench_arccount_ph.png")
     print()
     print(f"noise-free planar shapes with arcs pieces <= greedy: {summary['noise_free_planar_at_or_below_greedy']}")
     print(f"noise-free planar shapes with arcs pieces >  greedy (or unconverged): "
@@ -306,7 +309,8 @@ def main(argv=None):
           f"unconverged: {summary['unconverged'] or 'none'}")
     if summary["arcs_ratio_geometric_mean"] is not None:
         print(f"arcs / greedy pieces, geometric mean over shapes: {summary['arcs_ratio_geometric_mean']:.2f}")
-    print(f"total {total:.1f} s; wrote {out}/bench_arccount.json, bench_arccount.png, bench_arccount_greedy.png")
+    print(f"total {total:.1f} s; wrote {out}/bench_arccount.json, bench_arccount.png, bench_arccount_greedy.png, "
+          f"bench_arccount_ph.png")
     return {f"{r['shape']}/{r['method']}": {k: r.get(k) for k in TABLE_COLUMNS} for r in rows}
 
 
@@ -343,7 +347,16 @@ def _plot(shapes: dict[str, Shape], plots: dict, method: str, path) -> None:
         title = name
         try:
             if plot is None:
-                title += " (failed)"
+                title += " (failed)" if method in _methods_for(shape) else " (not fitted)"
+            elif method == "ph":
+                curve = plot["curve"]
+                n = curve.num_segments
+                with torch.no_grad():
+                    x = curve(torch.linspace(*curve.domain, 64 * n + 1, dtype=curve.s.dtype)).detach()
+                    ends = curve(torch.linspace(*curve.domain, n + 1, dtype=curve.s.dtype)).detach()
+                ax.plot(*x.numpy().T, color=PH_COLOUR, linewidth=1.2)
+                ax.plot(*ends.numpy().T, ".", color="black", markersize=3, zorder=6)
+                title += f": {n} spans"
             elif method == "greedy":
                 _draw_pieces(ax, plot["pieces"])
                 kinks = [plot["pieces"][(j + 1) % len(plot["pieces"])]["start"] for j in range(len(plot["jumps"]))
@@ -367,9 +380,13 @@ def _plot(shapes: dict[str, Shape], plots: dict, method: str, path) -> None:
         if shape.dim == 2:
             ax.set_aspect("equal")
         ax.tick_params(labelsize=6)
-    label = "arcsplines.fit" if method == "arcs" else "greedy G0 welder"
-    fig.suptitle(f"{label}: arcs red, lines blue, piece ends dots, G0 corners x "
-                 f"({'declared' if method == 'arcs' else f'tangent jump > {KINK_DEGREES:g}°'})", fontsize=9)
+    if method == "ph":
+        fig.suptitle("phsplines.fit: PH cubic splines, span ends dots (planar shapes only)", fontsize=9)
+    else:
+        label = "arcsplines.fit" if method == "arcs" else "greedy G0 welder"
+        fig.suptitle(f"{label}: arcs red, lines blue, piece ends dots, G0 corners x "
+                     f"({'declared' if method == 'arcs' else f'tangent jump > {KINK_DEGREES:g}°'})",
+                     fontsize=9)
     common.save(fig, path)
 
 

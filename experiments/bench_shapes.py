@@ -11,6 +11,7 @@ smooth curve can go below.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -45,6 +46,19 @@ def ellipse(count: int = 200) -> torch.Tensor:
     return torch.stack([2 * torch.cos(th), torch.sin(th)], 1)
 
 
+def full_ellipse(count: int = 200) -> torch.Tensor:
+    """The whole ellipse (semi-axes 2 and 1), closed (no repeated point)."""
+    th = torch.linspace(0, 2 * math.pi, count + 1, dtype=DTYPE)[:-1]
+    return torch.stack([2 * torch.cos(th), torch.sin(th)], 1)
+
+
+def circle(count: int = 150) -> torch.Tensor:
+    """The unit circle, closed (no repeated point): one arc, or a PH spline that can only
+    approximate it (PH curves are polynomial)."""
+    th = torch.linspace(0, 2 * math.pi, count + 1, dtype=DTYPE)[:-1]
+    return torch.stack([torch.cos(th), torch.sin(th)], 1)
+
+
 def sine(count: int = 200) -> torch.Tensor:
     """Two periods of y = 0.5 sin x: inflections, where an arc spline needs a joint."""
     x = torch.linspace(0, 4 * math.pi, count, dtype=DTYPE)
@@ -61,10 +75,11 @@ def spiral(count: int = 250) -> torch.Tensor:
 
 
 def rounded_rectangle(count: int = 240, width: float = 4.0, height: float = 2.0,
-                      radius: float = 0.4) -> torch.Tensor:
-    """An open path around most (about 85 %) of a rounded rectangle: straight sides and
-    quarter-circle corners, so curvature jumps between 0 and 1/radius (exactly an arc
-    spline; a polynomial curve can only approximate the jumps)."""
+                      radius: float = 0.4, closed: bool = False) -> torch.Tensor:
+    """An open path around most (about 85 %) of a rounded rectangle, or with ``closed``
+    the whole of it (no repeated point): straight sides and quarter-circle corners, so
+    curvature jumps between 0 and 1/radius (exactly an arc spline; a polynomial curve can
+    only approximate the jumps)."""
     w, h, r = width / 2 - radius, height / 2 - radius, radius
     pieces = []
     n = 2000
@@ -80,8 +95,11 @@ def rounded_rectangle(count: int = 240, width: float = 4.0, height: float = 2.0,
         pieces.append(p0 + line * (p1 - p0))
         a = torch.linspace(-math.pi / 2 + k * math.pi / 2, k * math.pi / 2, n, dtype=DTYPE)
         pieces.append(torch.stack([cx + r * torch.cos(a), cy + r * torch.sin(a)], 1))
-    p0, p1 = torch.tensor([-w, -h - r], dtype=DTYPE), torch.tensor([-0.6 * w, -h - r], dtype=DTYPE)
+    end = 0.0 if closed else -0.6 * w
+    p0, p1 = torch.tensor([-w, -h - r], dtype=DTYPE), torch.tensor([end, -h - r], dtype=DTYPE)
     pieces.append(p0 + line * (p1 - p0))
+    if closed:
+        return _resample(torch.cat(pieces), count + 1)[:-1]
     return _resample(torch.cat(pieces), count)
 
 
@@ -110,12 +128,14 @@ def _resample(dense: torch.Tensor, count: int) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class Shape:
-    """A data set and its tolerance ``tol_rel`` × bounding-box diagonal."""
+    """A data set and its tolerance ``tol_rel`` × bounding-box diagonal; ``closed``: the
+    points are a loop (the last joins the first; no point repeated)."""
 
     name: str
     make: Callable[[], torch.Tensor]
     tol_rel: float
     note: str
+    closed: bool = False
 
     def points(self) -> torch.Tensor:
         return self.make()
@@ -138,5 +158,9 @@ SHAPES = {
         Shape("spiral", spiral, 1e-3, "Archimedean spiral, two turns"),
         Shape("rounded_rect", rounded_rectangle, 1e-3, "rounded rectangle 4×2, r=0.4, open"),
         Shape("corner", corner, 1e-3, "quarter arc into a 90° corner, then a line"),
+        Shape("circle", circle, 1e-3, "unit circle, closed", closed=True),
+        Shape("ellipse_loop", full_ellipse, 1e-3, "ellipse 2×1, closed", closed=True),
+        Shape("rounded_loop", functools.partial(rounded_rectangle, closed=True), 1e-3,
+              "rounded rectangle 4×2, r=0.4, closed", closed=True),
     ]
 }

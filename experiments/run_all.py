@@ -12,7 +12,7 @@ from . import _common as common
 
 #: Experiment modules, in the order they run.
 SCRIPTS = ["helix", "arc_examples", "arc_fig10", "arc_tables", "ph_examples",
-           "convergence_rates", "bench", "bench_arccount", "solvers", "cli_example"]
+           "convergence_rates", "ph_members", "bench", "bench_arccount", "solvers", "cli_example"]
 
 
 def main(argv=None):

@@ -33,13 +33,14 @@ def test_bench_arccount_quick(tmp_path):
     payload = json.loads((folder / "bench_arccount.json").read_text())
     assert (folder / "bench_arccount.png").stat().st_size > 0
     assert (folder / "bench_arccount_greedy.png").stat().st_size > 0
+    assert (folder / "bench_arccount_ph.png").stat().st_size > 0
     assert set(payload["shapes"]) == set(bench_arccount.QUICK_SHAPES)
     cells = {(r["shape"], r["method"]) for r in payload["rows"]}
     expected = set()
     for name in bench_arccount.QUICK_SHAPES:
         shape = bench_arccount.SHAPES[name]
         expected |= {(name, "arcs"), (name, "greedy")}
-        if shape.dim == 2 and not shape.closed:
+        if shape.dim == 2:  # open and closed: both families on every planar shape
             expected.add((name, "ph"))
     assert cells == expected
     for row in payload["rows"]:

@@ -66,8 +66,11 @@ def test_bench_quick(tmp_path):
         assert row["params"] > 0 and row["segments"] >= 1
         assert 0 <= row["rms_err"] <= row["max_err"] and math.isfinite(row["max_err"])
         assert row["seconds"] >= 0 and row["steps"] >= 0
-        if row["method"] != "splprep":
+        tol = payload["shapes"][row["shape"]]["tol"]
+        if row["method"] != "splprep" and row["library_max_err"] > 1e-3 * tol:
             assert abs(row["dense_vs_library"]) < 1e-6  # same error as the library reports
+        elif row["method"] != "splprep":  # an exact fit (the circle's arcs): the dense
+            assert row["max_err"] <= 1e-2 * tol  # measure's own resolution at --quick's samples
         else:
             assert row["converged"] == (row["max_err"] <= payload["shapes"][row["shape"]]["tol"])
 

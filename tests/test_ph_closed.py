@@ -13,7 +13,8 @@ import torch
 
 import phsplines
 from evolution import extent, stray_limit
-from phsplines import ClosedPHSplineFamily, PHSpline, PHSplineFamily
+from experiments.ph_members import ph_member
+from phsplines import ClosedPHSplineFamily, PHSpline
 
 F64 = torch.float64
 
@@ -22,30 +23,6 @@ def oval(count: int = 160) -> torch.Tensor:
     """A closed, convex-ish loop (no repeated point), not itself a PH spline."""
     t = torch.linspace(0, 2 * math.pi, count + 1, dtype=F64)[:-1]
     return torch.stack([1.5 * torch.cos(t), 0.8 * torch.sin(t) + 0.1 * torch.sin(3 * t)], 1)
-
-
-def ph_member(spans: int, seed: int, closed: bool, count: int = 300):
-    """``(curve, points (count, 2))``: a random PH cubic spline of ``spans`` uniform spans
-    and points sampled from it at equal parameter steps.  Open: the preimage's argument
-    wanders randomly; closed: it turns half a turn over the period (a simple loop),
-    moved onto the closing condition."""
-    g = torch.Generator().manual_seed(seed)
-    if closed:
-        family = ClosedPHSplineFamily(2, segments=spans)
-        phase = math.pi * (torch.arange(spans, dtype=F64) + 0.5) / spans \
-            + 0.25 * torch.randn(spans, generator=g, dtype=F64)
-        size = 0.7 + 0.6 * torch.rand(spans, generator=g, dtype=F64)
-        family, s = family.rechart(torch.cat([torch.zeros(2, dtype=F64), size * torch.cos(phase),
-                                              size * torch.sin(phase)]))
-        t = torch.linspace(0, spans, count + 1, dtype=F64)[:-1]
-    else:
-        family = PHSplineFamily(2, segments=spans)
-        phase = torch.cumsum(1.2 * torch.randn(spans + 1, generator=g, dtype=F64), 0) / 2
-        size = 0.5 + torch.rand(spans + 1, generator=g, dtype=F64)
-        s = torch.cat([torch.zeros(2, dtype=F64), size * torch.cos(phase), size * torch.sin(phase)])
-        t = torch.linspace(0, spans, count, dtype=F64)
-    with torch.no_grad():
-        return PHSpline(family, s), family.points(s, t)
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +47,22 @@ def test_a_closed_fit_closes_exactly_and_is_c1_at_the_closure(oval_fit):
     assert float((h0 - h1).norm()) <= 1e-12 * float(h0.norm())
 
 
+def dense_stray(curve, data: torch.Tensor, closed: bool, samples: int = 20_001) -> float:
+    """The largest distance from a dense sampling of ``curve`` to the data polyline (closed:
+    back to the first point), by brute force over every edge."""
+    t = torch.linspace(*curve.domain, samples, dtype=F64)
+    with torch.no_grad():
+        dense = curve(t).detach()
+    ring = torch.cat([data, data[:1]]) if closed else data
+    a, ab = ring[:-1], ring[1:] - ring[:-1]
+    worst = 0.0
+    for chunk in dense.split(2048):
+        w = (((chunk[:, None, :] - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp(min=1e-300)).clamp(0, 1)
+        near = (chunk[:, None, :] - (a + w[..., None] * ab)).norm(dim=-1).min(1).values
+        worst = max(worst, float(near.max()))
+    return worst
+
+
 def test_a_closed_fit_is_near_every_point_and_every_point_of_it_near_the_data(oval_fit):
     """Both ways, by brute force: each data point to a dense sampling of the curve, and
     each dense sample to the closed data polyline."""
@@ -80,14 +73,10 @@ def test_a_closed_fit_is_near_every_point_and_every_point_of_it_near_the_data(ov
     step = float((dense[1:] - dense[:-1]).norm(dim=1).max())
     to_curve = torch.cdist(data, dense).min(1).values
     assert float(to_curve.max()) <= 2e-3 + step
-    ring = torch.cat([data, data[:1]])
-    a, b = ring[:-1], ring[1:]
-    ab = b - a
-    w = (((dense[:, None, :] - a) * ab).sum(-1) / (ab * ab).sum(-1)).clamp(0, 1)
-    to_polyline = (dense[:, None, :] - (a + w[..., None] * ab)).norm(dim=-1).min(1).values
-    assert float(to_polyline.max()) <= stray_limit(data, 2e-3, True)
+    stray = dense_stray(curve, data, True)
+    assert stray <= stray_limit(data, 2e-3, True)
     # (the library samples 32 points a span: a lower bound, within a few per cent)
-    assert 0.95 * float(to_polyline.max()) <= oval_fit.stray <= float(to_polyline.max()) + 1e-12
+    assert 0.95 * stray <= oval_fit.stray <= stray + 1e-12
 
 
 def test_a_repeated_last_point_is_the_same_loop(oval_fit):
@@ -162,3 +151,23 @@ def test_a_closed_family_has_no_ends_to_pin():
         family.with_ends(s, torch.zeros(2, dtype=F64))
     with pytest.raises(ValueError, match="closed family"):
         phsplines.initial_line(oval(), family)
+
+
+@pytest.mark.parametrize("name", ["circle", "rounded_rect", "glyph", "sparse_fillets",
+                                  "slicer_two_arcs", "slicer_rounded_rect"])
+def test_no_bench_fit_meets_its_tolerance_along_a_loop(name):
+    """PH fits of the arc-count bench's planar shapes (open and closed): a fit that says it
+    met the tolerance strays from the data polyline no farther than a sound fit may
+    (checked by dense sampling, not by the library's own measure); one that cannot meet
+    it says so."""
+    from experiments.toolpath_shapes import SLICER_SHAPES, TOOLPATH_SHAPES
+
+    shape = {**TOOLPATH_SHAPES, **SLICER_SHAPES}[name]
+    data = shape.points()
+    result = phsplines.fit(data, tol=shape.tol, closed=shape.closed, warn=False)
+    stray = dense_stray(result.curve, data, shape.closed)
+    if result.converged:
+        assert result.max_error <= shape.tol
+        assert stray <= max(stray_limit(data, shape.tol, shape.closed), 2 * result.max_error)
+    else:
+        assert result.reason in ("stray", "max_steps", "stalled", "invalid") and result.max_error > 0

@@ -1,9 +1,10 @@
-"""The PH-paper example scripts and the convergence-rate plot run in their quick mode and
-write what they promise (see experiments/ph_examples.py, experiments/convergence_rates.py)."""
+"""The PH-paper example scripts, the convergence-rate plot and the member-recovery table run
+in their quick mode and write what they promise (see experiments/ph_examples.py,
+experiments/convergence_rates.py, experiments/ph_members.py)."""
 
 import json
 
-from experiments import convergence_rates, ph_examples
+from experiments import convergence_rates, ph_examples, ph_members
 
 
 def test_ph_examples_quick(tmp_path):
@@ -34,3 +35,12 @@ def test_convergence_rates_quick(tmp_path):
         assert table[name]["slope"] > 1.5, (name, table[name]["errors"])
     plane_noise = table["arc spline, plane, noise 0.002"]["slope"]
     assert 0.6 < plane_noise < 1.4
+
+
+def test_ph_members_quick(tmp_path):
+    table = ph_members.main(["--quick", "--out", str(tmp_path)])
+    rows = json.loads((tmp_path / "ph_members" / "ph_members.json").read_text())["rows"]
+    assert len(rows) == 2 * len(ph_members.CASES)  # one member a case, two starts each
+    # The first member of each case is recovered from both starts, with its span count.
+    assert all(r["recovered"] and r["spans"] == r["K"] and r["max_over_tol"] <= 1 for r in rows)
+    assert set(table) == {"open / segments", "open / default", "closed / segments", "closed / default"}
