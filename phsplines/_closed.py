@@ -215,10 +215,14 @@ class ClosedPHSplineFamily(PHSplineFamily):
     # ----------------------------------------------------------- derivatives
     def _fold_and_retract(self, expanded: Tensor, s: Tensor) -> Tensor:
         """Derivatives by the extended coefficients ``(..., n)`` for α and by β, stacked
-        ``(..., 2, n)`` -> by the state's ``(α, β)``: ``(..., 2S)``."""
+        ``(..., 2, n)`` -> by the state's ``(α, β)``: ``(..., 2S)``, through one
+        ``(2n, 2S)`` matrix (the fold, then the retraction's Jacobian)."""
         fold = self._c(s)["fold"]
-        by_retracted = torch.cat([expanded[..., 0, :] @ fold, expanded[..., 1, :] @ fold], dim=-1)
-        return by_retracted @ self.retraction_jacobian(s)
+        jac = self.retraction_jacobian(s)
+        spans = self.spans
+        chain = torch.cat([fold @ jac[:spans], fold @ jac[spans:]])
+        lead = expanded.shape[:-2]
+        return (expanded.reshape(-1, chain.shape[0]) @ chain).reshape(*lead, 2 * spans)
 
     def jacobian(self, s: Tensor, t: Tensor) -> LocalJacobian:
         """∂x/∂s ``values (N, 2, P)``: the open family's derivatives by the extended
