@@ -200,8 +200,9 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
         runs = segment_runs(data, tol, closed=closed)
         corner_points = runs.corner_points.tolist()
         if corner_points:
-            if max_move == "auto":
-                options["max_move"] = 0.05 * extent(data)
+            # Each piece's "auto" max_move is 5 % of its own extent: 5 % of the whole
+            # outline let a 26-point piece of the traced outline (extent 25 px) step
+            # 15 px at once, into a loop that no data point sees.
 
             def piece(points):
                 if points.shape[0] < 3:  # a straight stroke between two corners

@@ -154,7 +154,10 @@ def test_a_closed_family_has_no_ends_to_pin():
 
 
 @pytest.mark.parametrize("name", ["circle", "rounded_rect", "glyph", "sparse_fillets",
-                                  "slicer_two_arcs", "slicer_rounded_rect"])
+                                  "slicer_two_arcs", "slicer_rounded_rect",
+                                  # 2,072 points, 11 corners, about 30 s: a short piece
+                                  # once looped (it stepped 5 % of the whole outline)
+                                  pytest.param("traced", marks=pytest.mark.slow)])
 def test_no_bench_fit_meets_its_tolerance_along_a_loop(name):
     """PH fits of the arc-count bench's planar shapes (open and closed): a fit that says it
     met the tolerance strays from the data polyline no farther than a sound fit may
