@@ -65,8 +65,11 @@ def fit(points, segments: Optional[int] = None, order: int = 2, tol: Optional[fl
     to follow its turning), then knot insertion in every span that misses ``tol``
     (``refinement="bulk"``), then knot removal where the tolerance holds without the knot
     (``coarsen``): the span count depends on the shape and ``tol``, not on the number
-    of points.  An explicit ``segments`` or ``knots`` is the starting topology, refined
-    as before this option existed (the paper's rule, no removal) unless asked otherwise.
+    of points.  A tolerance below :data:`EXACT_TOL` (1e-6) of the extent is first tried
+    with 1, 2, … fixed uniform spans (data sampled from a PH spline are then fitted with
+    its own span count; hundreds of shape-driven knots could not become it).  An
+    explicit ``segments`` or ``knots`` is the starting topology, refined as before this
+    option existed (the paper's rule, no removal) unless asked otherwise.
 
     Args:
         points: ``(M, 2)`` ordered data (array-like); results use its float dtype.
