@@ -33,6 +33,8 @@ from torch import Tensor
 
 from evolution.fitting import segment_runs
 
+from ._closed import MIN_CLOSED_SPANS
+
 __all__ = ["MAX_SPAN_TURN", "PH_CUBIC_ARC_ERROR", "shape_breaks", "shape_knots", "span_turn"]
 
 #: ``c`` in ``error ≈ c r θ⁴`` of a least-squares PH cubic span on a circular arc (half the
@@ -130,9 +132,14 @@ def shape_knots(data: Tensor, tol: float, order: int = 2, *, fraction: float = 1
 def shape_breaks(data: Tensor, tol: float, order: int = 2, **options) -> np.ndarray:
     """The breaks ``(S + 1,)`` of a closed PH spline (:class:`ClosedPHSplineFamily`) for
     the loop ``data (M, 2)``: :func:`shape_knots` (with ``options``) of the loop cut open
-    at its first point, which closes it; the first point is a break."""
+    at its first point, which closes it; the first point is a break.  Spans are split
+    (the widest first) until there are :data:`MIN_CLOSED_SPANS`: fewer cannot close."""
     knots = shape_knots(torch.cat([data, data[:1]]), tol, order, **options)
-    return knots[order - 1: knots.size - order + 1]
+    breaks = knots[order - 1: knots.size - order + 1]
+    while breaks.size - 1 < MIN_CLOSED_SPANS:
+        j = int(np.argmax(np.diff(breaks)))
+        breaks = np.insert(breaks, j + 1, 0.5 * (breaks[j] + breaks[j + 1]))
+    return breaks
 
 
 def _jump(t_out: Tensor, t_in: Tensor) -> float:

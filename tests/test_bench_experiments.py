@@ -89,3 +89,16 @@ def test_solvers_quick(tmp_path):
     for case in payload["cases"].values():
         # Gauss–Newton from the same start reaches the tolerance on the quick cases.
         assert case["runs"]["euler-gn"]["row"]["reached"]
+
+
+def test_bench_loops_quick(tmp_path):
+    """Both families on a few closed loops of the real prints (none where the shared
+    prints are absent: the committed excerpt has no loop)."""
+    from experiments import bench_loops
+
+    bench_loops.main(["--quick", "--loops", "2", "--out", str(tmp_path)])
+    rows = json.loads((tmp_path / "bench_loops" / "bench_loops.json").read_text())["rows"]
+    for row in rows:
+        assert row["family"] in bench_loops.FAMILIES
+        if row["converged"]:  # measured independently of the library: within tol both ways
+            assert row["max_over_tol"] <= 1 + 1e-6 and row["exc_over_tol"] <= 2.0

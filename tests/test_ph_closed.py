@@ -144,6 +144,18 @@ def test_unsupported_closed_combinations_are_refused_before_any_work(kwargs, wor
         phsplines.fit(oval(), tol=2e-3, closed=True, **kwargs)
 
 
+def test_a_path_that_runs_out_and_back_is_no_fitted_loop():
+    """A nearly straight run whose end lies near its start (a real print has such a
+    6-vertex path): its shape gives one span, which cannot close; the breaks are split
+    to three, and the closed curve that must turn back strays from the data, which the
+    result says (not an error from inside the family)."""
+    out = torch.stack([torch.linspace(0, 1, 30, dtype=F64), 0.01 * torch.linspace(0, 1, 30, dtype=F64) ** 2], 1)
+    back = out.flip(0)[1:-1] + torch.tensor([0.0, 0.002], dtype=F64)
+    result = phsplines.fit(torch.cat([out, back]), tol=0.005, closed=True, warn=False)
+    assert result.curve.num_segments >= 3
+    assert not result.converged and result.reason in ("stray", "max_steps", "stalled")
+
+
 def test_a_closed_family_has_no_ends_to_pin():
     family = ClosedPHSplineFamily(2, segments=4)
     s = family.rechart(torch.tensor([0, 0, 1, 0, -1, 0, 0, 1, 0, -1], dtype=F64))[1]
