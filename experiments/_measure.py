@@ -52,6 +52,11 @@ def dense_samples(evaluate: Callable[[torch.Tensor], torch.Tensor], domain: tupl
     return t, x
 
 
+def data_polyline(data: torch.Tensor, closed: bool) -> torch.Tensor:
+    """The data polyline ``(M or M + 1, d)``: closed, back to the first point."""
+    return torch.cat([data, data[:1]]) if closed else data
+
+
 def nearest_on_polyline(q: torch.Tensor, poly: torch.Tensor):
     """For each query ``q (K, d)`` the nearest point of the polyline ``poly (N, d)``,
     by brute force over all its segments: returns ``(segment index (K,), position

@@ -43,7 +43,6 @@ import warnings
 
 import matplotlib.pyplot as plt
 import numpy as np
-import torch
 
 import arcsplines
 import phsplines
@@ -75,15 +74,10 @@ class _Trace:
         return sorted(best.items())
 
 
-def _polyline(data, closed: bool):
-    """The data polyline, back to the first point for a loop."""
-    return torch.cat([data, data[:1]]) if closed else data
-
-
 def _evolution_row(result, data, tol, samples, closed):
     dist = measure.module_distances(result.curve, data, samples)
     worst, rms = measure.summary(dist)
-    exc = measure.excursion(*measure.module_curve(result.curve), _polyline(data, closed))
+    exc = measure.excursion(*measure.module_curve(result.curve), measure.data_polyline(data, closed))
     return dict(params=int(result.curve.s.numel()), segments=int(result.curve.num_segments),
                 max_err=worst, rms_err=rms, max_over_tol=worst / tol, rms_over_tol=rms / tol,
                 excursion_over_tol=exc / tol, steps=int(result.steps), evaluations=int(result.nfe),
@@ -110,7 +104,7 @@ def fit_ph(data, tol, max_steps, samples, closed=False):
 def _splprep(data, s, closed=False):
     from scipy.interpolate import splprep
 
-    points = _polyline(data, closed)  # periodic: the first point repeated at the end
+    points = measure.data_polyline(data, closed)  # periodic: the first point repeated at the end
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # FITPACK's warnings show up as ier below
         (tck, _), _, ier, _ = splprep(points.numpy().T, s=s, k=3, per=int(closed),
@@ -161,7 +155,7 @@ def fit_splprep(data, tol, iterations, samples, search_samples=4001, closed=Fals
     s, tck = best
     dist = measure.curve_distances(*measure.splprep_curve(tck), data, samples)
     worst, rms = measure.summary(dist)
-    exc = measure.excursion(*measure.splprep_curve(tck), _polyline(data, closed))
+    exc = measure.excursion(*measure.splprep_curve(tck), measure.data_polyline(data, closed))
     params, segments = _splprep_params(tck)
     row = dict(params=params, segments=segments, max_err=worst, rms_err=rms,
                max_over_tol=worst / tol, rms_over_tol=rms / tol, excursion_over_tol=exc / tol,

@@ -69,17 +69,12 @@ ARC_COLOUR, LINE_COLOUR, PH_COLOUR = "tab:red", "tab:blue", "tab:purple"
 # ---------------------------------------------------------------- measuring a curve
 
 
-def _polyline(data: torch.Tensor, closed: bool) -> torch.Tensor:
-    """The data polyline ``(M or M + 1, d)``: closed, back to the first point."""
-    return torch.cat([data, data[:1]]) if closed else data
-
-
 def _measure_curve(evaluate, domain, segments: int, data, closed: bool, tol: float) -> dict:
     """Max deviation (data to curve) and excursion (curve to data polyline) of
     ``evaluate: t (N,) -> (N, d)`` on ``domain``, in data units and over ``tol``."""
     samples = max(measure.SAMPLES, 64 * segments + 1)
     dist = measure.curve_distances(evaluate, domain, data, samples)
-    exc = measure.excursion(evaluate, domain, _polyline(data, closed))
+    exc = measure.excursion(evaluate, domain, measure.data_polyline(data, closed))
     worst = float(dist.max())
     return dict(max_dev=worst, max_over_tol=worst / tol, excursion_over_tol=exc / tol)
 

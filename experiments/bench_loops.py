@@ -1,11 +1,12 @@
 """Both families on the closed loops of real prints: perimeters fitted as closed curves.
 
     python -m experiments.bench_loops [--quick] [--out results] [--loops N] [--spacing S]
+                                      [--source PRINT ...]
 
 The loops are the first ``N`` tool paths (default 25, ``--quick`` 5) of the shared
 Anisoprint and PrusaSlicer prints (``../shared/data/gcode``; without that folder, the
 committed ``tests/data/bee.gcode`` excerpt) that end within 1 mm and 5 % of their length
-of where they start (a slicer's seam).
+of where they start (a slicer's seam); ``--source`` names other G-code files instead.
 The moves are the path, so each loop is densified at ``S`` tol (default 10, as the
 command line does) and fitted at ±0.025 mm by ``arcsplines.fit(closed=True)`` and
 ``phsplines.fit(closed=True)``.  Every curve is measured both ways from ``x(t)`` alone
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from pathlib import Path
 
 import torch
 
@@ -39,10 +41,12 @@ SEAM = 1.0
 FAMILIES = {"arcs": arcsplines, "ph": phsplines}
 
 
-def loops(count: int) -> list[tuple[str, torch.Tensor]]:
-    """``(print, vertices (M, 2))`` of the first ``count`` loops of each print."""
-    sources = [SHARED / "brace.gcode.gz", SHARED / "cubhelix.gcode"] if SHARED.is_dir() \
-        else sorted(EXCERPTS.glob("*.gcode"))
+def loops(count: int, sources=None) -> list[tuple[str, torch.Tensor]]:
+    """``(print, vertices (M, 2))`` of the first ``count`` loops of each print
+    (``sources``: G-code paths; default the shared prints, else the committed excerpts)."""
+    if sources is None:
+        sources = [SHARED / "brace.gcode.gz", SHARED / "cubhelix.gcode"] if SHARED.is_dir() \
+            else sorted(EXCERPTS.glob("*.gcode"))
     out = []
     for source in sources:
         taken = 0
@@ -83,11 +87,12 @@ def main(argv=None):
     parser = common.parser(__doc__.splitlines()[0])
     parser.add_argument("--loops", type=int, default=None, help="loops a print (default 25)")
     parser.add_argument("--spacing", type=float, default=10.0, help="densify at this many tol")
+    parser.add_argument("--source", type=Path, nargs="+", default=None, help="G-code files to read")
     args = parser.parse_args(argv)
     out = common.output_dir(args, "bench_loops")
     count = args.loops or (5 if args.quick else 25)
     rows = []
-    for name, moves in loops(count):
+    for name, moves in loops(count, args.source):
         data = densify(torch.cat([moves, moves[:1]]), args.spacing * TOL)[:-1]
         for family, module in FAMILIES.items():
             rows.append(dict(print=name, family=family, vertices=int(moves.shape[0]),

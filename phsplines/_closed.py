@@ -98,15 +98,10 @@ class ClosedPHSplineFamily(PHSplineFamily):
         local = np.einsum("jaq,jbr,qr->jab", basis, basis, moments) * width[:, None, None]
         gram = np.zeros((self.num_coefs, self.num_coefs))
         index = self._np["first"][:, None] + np.arange(k)
-        for j in range(local.shape[0]):
-            gram[np.ix_(index[j], index[j])] += local[j]
+        np.add.at(gram, (index[:, :, None], index[:, None, :]), local)
         return fold.T @ gram @ fold
 
     # ------------------------------------------------------------------ basics
-    @property
-    def spans(self) -> int:
-        return self.breaks.size - 1
-
     def __repr__(self) -> str:
         return (f"ClosedPHSplineFamily(order={self.order}, segments={self.num_segments}, "
                 f"sign={self.sign:+d}, breaks={self.breaks.tolist()})")
@@ -129,15 +124,8 @@ class ClosedPHSplineFamily(PHSplineFamily):
     # -------------------------------------------------------- the retraction
     def free_coefficients(self, s: Tensor) -> Tensor:
         """The state's ``S`` complex coefficients ``c = α + iβ`` (before the retraction)."""
-        n = self.spans
+        n = self.num_segments
         return torch.complex(s[2:2 + n], s[2 + n:])
-
-    def closing_gap(self, s: Tensor) -> Tensor:
-        """``Q(c)`` of the state's own coefficients as ``(2,)`` (the curve's gap, were it
-        not retracted; 0 on the closing surface)."""
-        c = self.free_coefficients(s)
-        q = c @ (self._c(s)["gram"].to(c.dtype) @ c)
-        return torch.stack([q.real, q.imag])
 
     def _retraction(self, c: Tensor):
         """``(P(c), μ, g, A, B)`` of the complex coefficients ``c (S,)``."""
@@ -169,7 +157,7 @@ class ClosedPHSplineFamily(PHSplineFamily):
         p, mu, g, a, b = self._retraction(c)
         gram = self._c(s)["gram"].to(c.dtype)
         w = g.conj()
-        n = self.spans
+        n = self.num_segments
         eye = torch.eye(n, dtype=c.dtype, device=c.device)
         directions = torch.cat([eye, 1j * eye])                    # (2S, S): dα, then dβ
         dg = directions @ gram
@@ -219,7 +207,7 @@ class ClosedPHSplineFamily(PHSplineFamily):
         ``(2n, 2S)`` matrix (the fold, then the retraction's Jacobian)."""
         fold = self._c(s)["fold"]
         jac = self.retraction_jacobian(s)
-        spans = self.spans
+        spans = self.num_segments
         chain = torch.cat([fold @ jac[:spans], fold @ jac[spans:]])
         lead = expanded.shape[:-2]
         return (expanded.reshape(-1, chain.shape[0]) @ chain).reshape(*lead, 2 * spans)
@@ -265,21 +253,12 @@ class ClosedPHSplineFamily(PHSplineFamily):
     def coarsening_units(self) -> list[list[int]]:
         """The interior breaks, as the open family's knots, while more than
         :data:`MIN_CLOSED_SPANS` spans remain."""
-        return super().coarsening_units() if self.spans > MIN_CLOSED_SPANS else []
+        return super().coarsening_units() if self.num_segments > MIN_CLOSED_SPANS else []
 
-    def remove_knots(self, units: Sequence[int]):
-        """The family without the interior breaks of ``units`` (no two neighbours) and,
-        per unit, the span of the new family that replaces its two spans."""
-        units = [int(j) for j in units]
-        ordered = sorted(set(units))
-        if len(ordered) != len(units) or (ordered and (ordered[0] < 0 or ordered[-1] > self.spans - 2)) \
-                or any(b - a < 2 for a, b in zip(ordered, ordered[1:])):
-            raise ValueError(f"units must be distinct, non-neighbouring interior breaks, got {units}")
+    def _without_joints(self, joints: Sequence[int]) -> "ClosedPHSplineFamily":
         keep = np.ones(self.breaks.size, dtype=bool)
-        keep[[j + 1 for j in ordered]] = False
-        family = ClosedPHSplineFamily(self.order, self.breaks[keep], sign=self.sign)
-        rank = {j: i for i, j in enumerate(ordered)}
-        return family, [[j - rank[j]] for j in units]
+        keep[[j + 1 for j in joints]] = False
+        return ClosedPHSplineFamily(self.order, self.breaks[keep], sign=self.sign)
 
     def coarsen(self, s: Tensor, units: Sequence[int], *, samples: int = 8, iterations: int = 3):
         """A closed curve close to ``(self, s)`` without the breaks of ``units``: the

@@ -202,11 +202,6 @@ class PHSplineFamily(ShapeFamily):
         return out.scatter_add(1, c["local"][j], local)
 
     # ---------------------------------------------------------- span polynomials
-    def widths(self, s: Tensor) -> Tensor:
-        """The spans' knot widths ``h_j (S,)`` of the state ``s`` (the family's own; a
-        family whose knots are shape parameters reads them from ``s``)."""
-        return self._c(s)["width"]
-
     def _preimage_polys(self, s: Tensor) -> tuple[Tensor, Tensor]:
         """Local power coefficients of α and β on every span, ``(S, k)`` each."""
         c = self._c(s)
@@ -224,7 +219,7 @@ class PHSplineFamily(ShapeFamily):
         aa = torch.einsum("jq,jr,qrp->jp", a, a, conv)
         bb = torch.einsum("jq,jr,qrp->jp", b, b, conv)
         ab = torch.einsum("jq,jr,qrp->jp", a, b, conv)
-        hodo = self.widths(s)[:, None, None] * torch.stack([aa - bb, 2.0 * ab], dim=-1)
+        hodo = c["width"][:, None, None] * torch.stack([aa - bb, 2.0 * ab], dim=-1)
         rise = _integrate(hodo, dim=1)
         step = rise.sum(dim=1)
         start = s[:2] + torch.cat([step.new_zeros(1, 2), step.cumsum(0)[:-1]], dim=0)
@@ -275,7 +270,8 @@ class PHSplineFamily(ShapeFamily):
 
     def arc_length(self, s: Tensor, t: Tensor) -> Tensor:
         """Arc length from the start to ``t (N,)`` (a polynomial per span, eq. 27): ``(N,)``."""
-        rise = self.widths(s)[:, None] * _integrate(self._speed_polys(s), dim=1)
+        c = self._c(s)
+        rise = c["width"][:, None] * _integrate(self._speed_polys(s), dim=1)
         full = rise.sum(1)
         before = torch.cat([full.new_zeros(1), full.cumsum(0)[:-1]])
         j, w = self.locate(t)
@@ -283,9 +279,10 @@ class PHSplineFamily(ShapeFamily):
 
     def length(self, s: Tensor) -> Tensor:
         """Total arc length (eq. 27), a quadratic form in the coefficients: scalar."""
+        c = self._c(s)
         sig = self._speed_polys(s)
         inv = 1.0 / torch.arange(1, sig.shape[1] + 1, dtype=s.dtype, device=s.device)
-        return (self.widths(s) * (sig * inv).sum(1)).sum()
+        return (c["width"] * (sig * inv).sum(1)).sum()
 
     def _basis_moments(self, s: Tensor) -> Tensor:
         """``2 h_j ∫_0^w N_a (α, β) dw`` as power coefficients in ``w``: ``(S, k, 2k, 2)``."""
@@ -293,7 +290,7 @@ class PHSplineFamily(ShapeFamily):
         a, b = self._preimage_polys(s)
         pre = torch.stack([a, b], dim=-1)
         prod = torch.einsum("jaq,jrd,qrp->japd", c["basis"], pre, c["conv"])
-        return 2.0 * self.widths(s)[:, None, None, None] * _integrate(prod, dim=2)
+        return 2.0 * c["width"][:, None, None, None] * _integrate(prod, dim=2)
 
     def length_gradient(self, s: Tensor) -> Tensor:
         """∇L (eq. 28): ``∂L/∂α_i = 2 ∫ N_i α``, ``∂L/∂β_i = 2 ∫ N_i β``; ``(P,)``."""
@@ -448,15 +445,19 @@ class PHSplineFamily(ShapeFamily):
             raise ValueError(f"units must lie in [0, {self.num_segments - 1}), got {units}")
         if any(b - a < 2 for a, b in zip(ordered, ordered[1:])):
             raise ValueError(f"units must not be neighbours, got {units}")
+        rank = {j: i for i, j in enumerate(ordered)}
+        return self._without_joints(ordered), [[j - rank[j]] for j in units]
+
+    def _without_joints(self, joints: Sequence[int]) -> "PHSplineFamily":
+        """The family without the knots between spans ``j`` and ``j + 1``, ``j`` in
+        ``joints`` (sorted, valid)."""
         left = self._np["left"]
-        gone = np.array([left[j + 1] for j in ordered], dtype=np.float64)
+        gone = np.array([left[j + 1] for j in joints], dtype=np.float64)
         u = self._knots
         k, n = self.order, self.num_coefs
         inner = u[k:n]
         keep = ~np.isin(inner, gone)
-        family = PHSplineFamily(k, np.concatenate([u[:k], inner[keep], u[n:]]))
-        rank = {j: i for i, j in enumerate(ordered)}
-        return family, [[j - rank[j]] for j in units]
+        return PHSplineFamily(k, np.concatenate([u[:k], inner[keep], u[n:]]))
 
     def coarsen(self, s: Tensor, units: Sequence[int], *, samples: int = 8,
                 iterations: int = 3) -> tuple["PHSplineFamily", Tensor, list[list[int]]]:

@@ -286,8 +286,7 @@ def _fit_piece(data, tol: Optional[float], *, closed: bool = False, segments: Op
             return _fit_subsampled(data, tol, count, staged, segments=segments, knots=knots)
     else:
         knot_tol = tol if tol is not None else DEFAULT_SHAPE_TOL * size
-        family = ClosedPHSplineFamily(order, shape_breaks(data, knot_tol, order)) if closed else \
-            PHSplineFamily(order, shape_knots(data, knot_tol, order))
+        family = _shaped_topology(data, knot_tol, order, closed)
     history, staged_nfe = None, 0
     if isinstance(initial, PHSpline):
         curve0 = initial
@@ -336,8 +335,7 @@ def _member_probe(data: Tensor, tol: float, size: float, options: dict) -> Optio
     spans).  A search for data of no such spline costs these few fits."""
     closed, order = options["closed"], options["order"]
     knot_tol = PROBE_SHAPE_TOL * size
-    most = (ClosedPHSplineFamily(order, shape_breaks(data, knot_tol, order)) if closed else
-            PHSplineFamily(order, shape_knots(data, knot_tol, order))).num_segments
+    most = _shaped_topology(data, knot_tol, order, closed).num_segments
     probe = dict(options, refinement="paper", coarsen=False, minimax_rounds=0,
                  max_steps=PROBE_STEPS, warn=False)
     for count in range(MIN_CLOSED_SPANS if closed else 1, most + 1):
@@ -345,6 +343,14 @@ def _member_probe(data: Tensor, tol: float, size: float, options: dict) -> Optio
         if result.converged:
             return result
     return None
+
+
+def _shaped_topology(data: Tensor, knot_tol: float, order: int, closed: bool) -> PHSplineFamily:
+    """The family of the data's shape at ``knot_tol``: :func:`shape_breaks` of a loop,
+    :func:`shape_knots` of an open path."""
+    if closed:
+        return ClosedPHSplineFamily(order, shape_breaks(data, knot_tol, order))
+    return PHSplineFamily(order, shape_knots(data, knot_tol, order))
 
 
 def _given_topology(closed: bool, order: int, knots, segments: Optional[int]) -> PHSplineFamily:

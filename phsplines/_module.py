@@ -118,7 +118,7 @@ class PHSpline(Curve):
         ab = _poly_eval(pre[j], w)
         dab = _poly_eval(slope[j], w) if fam.order > 1 else torch.zeros_like(ab)
         # d/du = d/dw / h_j, h_j the span's width in u.
-        dab = dab / fam.widths(self.s)[j, None]
+        dab = dab / fam._c(self.s)["width"][j, None]
         sigma = (ab * ab).sum(1)
         return 2 * (ab[:, 0] * dab[:, 1] - dab[:, 0] * ab[:, 1]) / (sigma * sigma)
 

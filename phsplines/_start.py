@@ -102,11 +102,7 @@ def initial_tangent(points, family: Optional[PHSplineFamily] = None, *, segments
     ahead, behind = (idx + window).clamp(max=m - 1), (idx - window).clamp(min=0)
     du = (u[ahead] - u[behind]).clamp(min=torch.finfo(data.dtype).tiny)
     h = (data[ahead] - data[behind]) / du[:, None]
-    z = torch.sqrt(torch.complex(h[:, 0], h[:, 1]))
-    # Keep the square root's branch continuous along the data (z and −z give one hodograph).
-    turn = (z[1:] * z[:-1].conj()).real
-    flips = torch.where(turn < 0, -1.0, 1.0).to(data.dtype)
-    z = z * torch.cat([flips.new_ones(1), flips.cumprod(0)])
+    z = _continuous_sqrt(h)
 
     t = fam.curve_parameter(u)
     basis = fam.basis_matrix(t, data.dtype)  # (M, n)
@@ -129,6 +125,15 @@ def initial_tangent(points, family: Optional[PHSplineFamily] = None, *, segments
     return PHSpline(fam, torch.cat([offset, s[2:]]))
 
 
+def _continuous_sqrt(h: Tensor) -> Tensor:
+    """``√h`` of tangents ``h (M, 2)`` as complex ``(M,)``, the branch kept continuous
+    along the data (``z`` and ``−z`` give one hodograph ``z²``)."""
+    z = torch.sqrt(torch.complex(h[:, 0], h[:, 1]))
+    turn = (z[1:] * z[:-1].conj()).real
+    flips = torch.where(turn < 0, -1.0, 1.0).to(h.dtype)
+    return z * torch.cat([flips.new_ones(1), flips.cumprod(0)])
+
+
 def _closed_tangent(data: Tensor, family: ClosedPHSplineFamily, window: Optional[int]) -> PHSpline:
     """:func:`initial_tangent` of a loop ``data (M, 2)``: chord-length parameters around
     the closed polygon, cyclic differences, the preimage ``√h`` fitted by the periodic
@@ -149,16 +154,13 @@ def _closed_tangent(data: Tensor, family: ClosedPHSplineFamily, window: Optional
     ahead, behind = (idx + window) % m, (idx - window) % m
     du = torch.remainder(u[ahead] - u[behind], period).clamp(min=torch.finfo(data.dtype).tiny)
     h = (data[ahead] - data[behind]) / du[:, None]
-    z = torch.sqrt(torch.complex(h[:, 0], h[:, 1]))
-    turn = (z[1:] * z[:-1].conj()).real
-    flips = torch.where(turn < 0, -1.0, 1.0).to(data.dtype)
-    z = z * torch.cat([flips.new_ones(1), flips.cumprod(0)])
+    z = _continuous_sqrt(h)
     sign = 1 if float((z[0] * z[-1].conj()).real) >= 0 else -1
     if sign != family.sign:
         family = ClosedPHSplineFamily(family.order, family.breaks, sign=sign)
     t = family.curve_parameter(u)
     basis = family.basis_matrix(t, data.dtype)  # (M, S)
-    n = family.spans
+    n = family.num_segments
     # The light first-difference penalty of the open start, around the loop (c_S = σ c_0).
     diff = torch.zeros(n, n, dtype=data.dtype, device=data.device)
     ar = torch.arange(n, device=data.device)

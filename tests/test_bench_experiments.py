@@ -92,13 +92,16 @@ def test_solvers_quick(tmp_path):
 
 
 def test_bench_loops_quick(tmp_path):
-    """Both families on a few closed loops of the real prints (none where the shared
-    prints are absent: the committed excerpt has no loop)."""
+    """Both families on the closed loops of the demo print (a rounded rectangle and a
+    glyph with corners, as a slicer writes them), measured independently both ways."""
     from experiments import bench_loops
+    from experiments.cli_example import demo_print
 
-    bench_loops.main(["--quick", "--loops", "2", "--out", str(tmp_path)])
+    source = tmp_path / "demo.gcode"
+    source.write_text(demo_print(layers=1))
+    bench_loops.main(["--quick", "--source", str(source), "--out", str(tmp_path)])
     rows = json.loads((tmp_path / "bench_loops" / "bench_loops.json").read_text())["rows"]
+    assert len(rows) == 2 * len(bench_loops.FAMILIES)  # two outlines, both families
     for row in rows:
-        assert row["family"] in bench_loops.FAMILIES
-        if row["converged"]:  # measured independently of the library: within tol both ways
-            assert row["max_over_tol"] <= 1 + 1e-6 and row["exc_over_tol"] <= 2.0
+        assert row["converged"], row
+        assert row["max_over_tol"] <= 1 + 1e-6 and row["exc_over_tol"] <= 2.0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -39,7 +40,7 @@ def test_a_closed_fit_closes_exactly_and_is_c1_at_the_closure(oval_fit):
     with torch.no_grad():
         start, end = curve(ends)
         h0, h1 = curve.tangents(ends)  # the hodograph d/dt, t the span-counting parameter
-        widths = curve.family.widths(curve.s)
+    widths = torch.as_tensor(np.diff(curve.family.breaks))  # the spans' widths in u
     size = extent(oval())
     assert float((start - end).norm()) <= 1e-12 * size
     # C1 in the knot parameter u (dt/du is 1 / the span's width), so G1 as well.

@@ -24,7 +24,7 @@ Nothing here knows the fitting strategy (:mod:`evolution.fitting`) or files
 
 from ._data import as_points, densify, extent, grid_step, warn_if_below_resolution
 from ._diagnostics import polyline_distance, sampled_stray, stray_distance, stray_limit
-from ._evolve import (EXPLICIT, EvolutionResult, FitResult, StepRecord, Stopping, evolve,
+from ._evolve import (EXPLICIT, STRAY, EvolutionResult, FitResult, StepRecord, Stopping, evolve,
                       fit_result, solver_names)
 from ._field import FieldEvaluation, GaussNewtonField, Regularizer
 from ._losses import LOSSES, check_loss, loss_values, loss_weights
@@ -43,6 +43,6 @@ __all__ = [
     # the spatial search and shared kernels
     "candidate_pairs", "closest_on_candidates", "first_minimum", "row_dot", "least_squares",
     # diagnostics and input checks
-    "stray_distance", "stray_limit", "sampled_stray", "polyline_distance", "as_points",
+    "stray_distance", "stray_limit", "sampled_stray", "polyline_distance", "STRAY", "as_points",
     "densify", "extent", "grid_step", "warn_if_below_resolution",
 ]

@@ -16,7 +16,7 @@ from typing import Callable
 
 import torch
 
-from ..engine import densify
+from ..engine import STRAY, densify
 from ._export import write_dxf, write_svg
 from ._files import read_points, save_curves
 from ._many import fit_many
@@ -210,7 +210,8 @@ def _checked(results, point_sets, closed, tol):
             drawn.append(pieces)
             notes.append("")
         else:
-            why = "missed tol" if not result.converged else "strays from the points"
+            why = "missed tol" if not result.converged and result.reason != STRAY else \
+                "strays from the points"
             welded = smooth_joints(weld_polyline(vertices, tol), vertices, tol, closed=bool(shut))
             drawn.append([{k: torch.as_tensor(v) if isinstance(v, np.ndarray) else v for k, v in p.items()}
                           for p in welded])
@@ -403,11 +404,15 @@ def _summary(results, tol, name, notes) -> None:
         for p in pieces:
             kinds[p["kind"]] = kinds.get(p["kind"], 0) + 1
         detail = ", ".join(f"{n} {k}{'s' if n != 1 else ''}" for k, n in sorted(kinds.items()))
-        verdict = "within" if r.converged else "NOT within"
+        # A fit that meets tol along a curve straying from the data is not converged, but
+        # its error is within tol: say what failed.
+        straying = r.reason == STRAY
+        verdict = "within" if r.converged or straying else "NOT within"
+        strays = f", but the curve strays up to {r.stray:.4g} from the points" if straying else ""
         corners = f", {len(r.corners)} corners" if r.corners else ""
         outliers = f", {len(r.outliers)} outliers" if len(r.outliers) else ""
         print(f"{label}: {len(pieces)} pieces ({detail}){corners}{outliers}; max error "
-              f"{r.max_error:.4g} {verdict} tol {tol if tol is not None else 'default'}; "
+              f"{r.max_error:.4g} {verdict} tol {tol if tol is not None else 'default'}{strays}; "
               f"{r.seconds:.2f} s" + (f"; {note}" if note else ""))
 
 
