@@ -119,32 +119,37 @@ def _bracketed_root(f, lo: Tensor, hi: Tensor, f_lo: Tensor, f_hi: Tensor, wante
     values ``f_lo, f_hi`` of opposite sign where ``wanted`` (all ``(B,)``; the other rows
     give whatever).  The Illinois variant of regula falsi converges superlinearly where
     bisection gains one bit a call, and the calls are the cost; a bisection is taken
-    instead where :data:`_SAFEGUARD` steps did not halve the bracket (a jump in ``f``).  It stops once
-    every wanted row has ``|f| <= accuracy`` or a bracket a few ulps wide, and returns
-    each row's point of least ``|f|``."""
+    instead where :data:`_SAFEGUARD` steps did not halve the bracket (a jump in ``f``).  A
+    row stops once it has ``|f| <= accuracy`` or a bracket a few ulps wide, and returns
+    its point of least ``|f|``; rows that stopped are not moved again, so each row's
+    root is the same whatever other rows share the call (one search serves several sets
+    of targets, and many curves)."""
     side = torch.zeros_like(lo)                    # the end that moved last: -1 lo, +1 hi
     widths = [2 * (hi - lo).abs()] * _SAFEGUARD
     best, f_best = torch.where(f_lo.abs() <= f_hi.abs(), lo, hi), torch.minimum(f_lo.abs(), f_hi.abs())
+    going = wanted & ~(f_best <= accuracy)
     for _ in range(_ROOT_STEPS):
+        if not bool(going.any()):
+            break
         width = (hi - lo).abs()
         secant = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
         inside = torch.isfinite(secant) & (secant > torch.minimum(lo, hi)) & (secant < torch.maximum(lo, hi))
         x = torch.where(inside & (width <= 0.5 * widths[0]), secant, 0.5 * (lo + hi))
         widths = widths[1:] + [width]
         f_x = f(x)
-        closer = f_x.abs() < f_best
+        closer = going & (f_x.abs() < f_best)
         best, f_best = torch.where(closer, x, best), torch.where(closer, f_x.abs(), f_best)
         keep_lo = torch.sign(f_x) == torch.sign(f_lo)
         # The end that stays twice running has its value halved, so that the next
         # estimate crosses the root and the bracket closes from both sides.
-        f_hi = torch.where(keep_lo & (side < 0), 0.5 * f_hi, f_hi)
-        f_lo = torch.where(~keep_lo & (side > 0), 0.5 * f_lo, f_lo)
-        lo, f_lo = torch.where(keep_lo, x, lo), torch.where(keep_lo, f_x, f_lo)
-        hi, f_hi = torch.where(keep_lo, hi, x), torch.where(keep_lo, f_hi, f_x)
-        side = torch.where(keep_lo, -1.0, 1.0).to(lo)
+        f_hi = torch.where(going & keep_lo & (side < 0), 0.5 * f_hi, f_hi)
+        f_lo = torch.where(going & ~keep_lo & (side > 0), 0.5 * f_lo, f_lo)
+        low, high = going & keep_lo, going & ~keep_lo
+        lo, f_lo = torch.where(low, x, lo), torch.where(low, f_x, f_lo)
+        hi, f_hi = torch.where(high, x, hi), torch.where(high, f_x, f_hi)
+        side = torch.where(going, torch.where(keep_lo, -1.0, 1.0).to(lo), side)
         narrow = (hi - lo).abs() <= 4 * torch.finfo(lo.dtype).eps * torch.maximum(lo.abs(), hi.abs())
-        if bool(((f_best <= accuracy) | narrow | ~torch.isfinite(f_x) | ~wanted).all()):
-            break
+        going = going & ~((f_best <= accuracy) | narrow | ~torch.isfinite(f_x))
     return best
 
 
@@ -160,19 +165,46 @@ def _primary_circles(family: ArcSplineFamily, s: Tensor):
     return (a, c, b, wt), (centre, radius, normal, a, ex, is_line)
 
 
+def _continuing_targets(family: ArcSplineFamily, s: Tensor):
+    """The circles (or lines) of the primary arc before each biarc, then after it:
+    :func:`_biarc_roots` targets of ``2 n_biarcs`` rows."""
+    nb = family.num_biarcs
+    _, circles = _primary_circles(family, s)
+    nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
+    idx = torch.cat([torch.arange(nb, device=s.device), nxt])      # before, then after
+    return tuple(x[idx] for x in circles)
+
+
+def _straight_targets(family: ArcSplineFamily, s: Tensor):
+    """The lines along each biarc's tangent at its start, then at its end:
+    :func:`_biarc_roots` targets of ``2 n_biarcs`` rows."""
+    nb = family.num_biarcs
+    m, h, k, w, _ = family.split(s)
+    a, c, b, _ = geo.primary_controls(m, h, k, w, family.frames)
+    nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
+    point = torch.cat([b[:nb], a[nxt]])
+    direction = torch.cat([geo._unit(b[:nb] - c[:nb]), geo._unit(c[nxt] - a[nxt])])
+    line = torch.ones(2 * nb, dtype=torch.bool, device=s.device)
+    return point, s.new_zeros(2 * nb), torch.zeros_like(point), point, direction, line
+
+
+def _pairs_of_roots(family: ArcSplineFamily, s: Tensor, size: float, *target_sets):
+    """:func:`_biarc_roots` of several sets of ``2 n_biarcs`` targets in one search (its
+    cost is mostly per call): ``(first (n_biarcs,), second (n_biarcs,))`` for each set."""
+    nb = family.num_biarcs
+    roots = _biarc_roots(family, s, tuple(torch.cat(x) for x in zip(*target_sets)), size)
+    return [(roots[2 * nb * r: 2 * nb * r + nb], roots[2 * nb * r + nb: 2 * nb * (r + 1)])
+            for r in range(len(target_sets))]
+
+
 def continuing_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[Tensor, Tensor]:
     """For each biarc ``(n_biarcs,)``: the ℓ for which its first arc lies on the circle
     (or line) of the primary arc before it, and the ℓ for which its second arc lies on
     that of the primary after it; NaN where there is none (in space, where the biarc's
     plane is not the primary's).  Of several, the one nearest the current ℓ."""
-    nb = family.num_biarcs
-    if nb == 0:
+    if family.num_biarcs == 0:
         return s.new_zeros(0), s.new_zeros(0)
-    _, circles = _primary_circles(family, s)
-    nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
-    idx = torch.cat([torch.arange(nb, device=s.device), nxt])      # before, then after
-    roots = _biarc_roots(family, s, tuple(x[idx] for x in circles), size)
-    return roots[:nb], roots[nb:]
+    return _pairs_of_roots(family, s, size, _continuing_targets(family, s))[0]
 
 
 def straight_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[Tensor, Tensor]:
@@ -184,16 +216,7 @@ def straight_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[T
     nan = s.new_full((nb,), float("nan"))
     if nb == 0 or family.dim == 3:
         return nan, nan.clone()
-    m, h, k, w, _ = family.split(s)
-    a, c, b, _ = geo.primary_controls(m, h, k, w, family.frames)
-    nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
-    # The lines along the tangent at the start, then at the end, searched at once.
-    point = torch.cat([b[:nb], a[nxt]])
-    direction = torch.cat([geo._unit(b[:nb] - c[:nb]), geo._unit(c[nxt] - a[nxt])])
-    line = torch.ones(2 * nb, dtype=torch.bool, device=s.device)
-    roots = _biarc_roots(family, s, (point, s.new_zeros(2 * nb), torch.zeros_like(point), point,
-                                     direction, line), size)
-    return roots[:nb], roots[nb:]
+    return _pairs_of_roots(family, s, size, _straight_targets(family, s))[0]
 
 
 def segment_sagittas(family: ArcSplineFamily, s: Tensor) -> Tensor:
@@ -289,8 +312,12 @@ def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
     if nb == 0:
         return s
     ell_index = family.primary_offsets()[:nb] + family.q
-    first, second = continuing_lengths(family, s, size)
-    straight_first, straight_second = straight_lengths(family, s, size)
+    if family.dim == 2:
+        (first, second), (straight_first, straight_second) = _pairs_of_roots(
+            family, s, size, _continuing_targets(family, s), _straight_targets(family, s))
+    else:
+        (first, second), (straight_first, straight_second) = (continuing_lengths(family, s, size),
+                                                              straight_lengths(family, s, size))
     bent = segment_sagittas(family, s)
     bent_first, bent_second = bent[1::3][:nb], bent[2::3][:nb]
     nan = torch.full_like(first, float("nan"))
@@ -449,10 +476,11 @@ def merge_constraint(merges: list[tuple[int, int]]):
     return equality
 
 
-def _merged_biarcs(family: ArcSplineFamily, s: Tensor, size: float) -> Tensor:
+def _merged_biarcs(family: ArcSplineFamily, s: Tensor, size: float, roots=None) -> Tensor:
     """``(n_biarcs,)`` bool: biarcs one of whose arcs already continues a primary arc
-    or is a line (a writer emits it with a neighbour, or as a line)."""
-    first, second = continuing_lengths(family, s, size)
+    or is a line (a writer emits it with a neighbour, or as a line); ``roots``:
+    :func:`continuing_lengths` of ``s`` where the caller has them."""
+    first, second = continuing_lengths(family, s, size) if roots is None else roots
     ell = family.split(s)[4]
     close = lambda x: torch.isfinite(x) & ((x - ell).abs() <= 1e-9 * ell.abs())
     bent = segment_sagittas(family, s)
@@ -480,7 +508,8 @@ def polish_merges(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float, 
     if family.dim != 2 or nb == 0 or family.num_params > 400:
         return family, s
     ell_index = family.primary_offsets()[:nb] + family.q
-    done = _merged_biarcs(family, s, size)
+    roots = continuing_lengths(family, s, size)  # one root search for every candidate
+    done = _merged_biarcs(family, s, size, roots)
     frozen = torch.zeros(family.num_params, dtype=torch.bool, device=s.device)
     q1 = family.q + 1
     for i in torch.nonzero(done).flatten().tolist():
@@ -508,7 +537,6 @@ def polish_merges(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float, 
         return out if fam.is_valid(out) else None
 
     candidates = []
-    roots = continuing_lengths(family, s, size)  # one root search for every candidate
     for side in (0, 1):
         for i in torch.nonzero(~done).flatten().tolist():
             trial = moved(family, s, [(i, side)], roots)

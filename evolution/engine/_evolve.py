@@ -257,7 +257,7 @@ def evolve(field: GaussNewtonField, s: Tensor, *, method: str = EXPLICIT,
                 while (trial.state is None or trial.halvings >= 3) and boost < MAX_BOOST:
                     boost = min(MAX_BOOST, boost * 100)
                     damped = field.replace(damping=base_damping * boost)
-                    damped_ev = damped.evaluate(s)
+                    damped_ev = damped.evaluate(s, ev.t)  # the same foot points
                     retry = _explicit_step(damped, s, damped_ev, max_move, line_search)
                     nfe += 1 + retry.nfe
                     if retry.state is not None and (trial.state is None or retry.halvings < trial.halvings):

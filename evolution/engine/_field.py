@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import torch
@@ -20,9 +19,14 @@ __all__ = ["FieldEvaluation", "GaussNewtonField", "Regularizer"]
 Regularizer = Callable[[ShapeFamily, Tensor], tuple[Tensor, Tensor, float]]
 
 
-@dataclass(frozen=True)
 class FieldEvaluation:
     """Everything one evaluation of the field computes at a state ``s``.
+
+    The foot points and residuals are computed at once; the velocity (the Jacobian and
+    the normal equations, most of an evaluation's cost) when it is first asked for.  An
+    evolution asks for it at every state but its last, which only has to be measured
+    against the stopping rule: a curve whose start already meets the tolerance is
+    measured, not solved for.
 
     Attributes:
         sdot: ``(P,)`` the velocity ṡ.
@@ -32,11 +36,25 @@ class FieldEvaluation:
         velocities: ``(M, d)`` foot-point velocities ``J_i ṡ`` (eq. 13).
     """
 
-    sdot: Tensor
-    t: Tensor
-    residuals: Tensor
-    distances: Tensor
-    velocities: Tensor
+    __slots__ = ("t", "residuals", "distances", "_solve", "_step")
+
+    def __init__(self, t: Tensor, residuals: Tensor, distances: Tensor,
+                 solve: Callable[[], tuple[Tensor, Tensor]]):
+        self.t, self.residuals, self.distances = t, residuals, distances
+        self._solve, self._step = solve, None
+
+    def _solved(self) -> tuple[Tensor, Tensor]:
+        if self._step is None:
+            self._step = self._solve()
+        return self._step
+
+    @property
+    def sdot(self) -> Tensor:
+        return self._solved()[0]
+
+    @property
+    def velocities(self) -> Tensor:
+        return self._solved()[1]
 
 
 class GaussNewtonField(nn.Module):
@@ -154,26 +172,42 @@ class GaussNewtonField(nn.Module):
         return self.evaluate(s).sdot
 
     @torch.no_grad()
-    def evaluate(self, s: Tensor) -> FieldEvaluation:
-        """Foot points, residuals and ṡ at ``s: (P,)``."""
+    def evaluate(self, s: Tensor, t: Tensor | None = None) -> FieldEvaluation:
+        """Foot points, residuals and ṡ at ``s: (P,)`` (ṡ when first asked for); ``t
+        (M,)``: the foot points of ``s`` where they are known (the same state and data)."""
+        family, data = self.family, self.data
+        if t is None:
+            t = family.foot_points(s, data, exhaustive=self.exhaustive_search)
+        residuals = data - family.points(s, t)
+        distances = residuals.norm(dim=1)
+        version = s._version
+
+        def solve():
+            if s._version != version:
+                raise RuntimeError("the state was changed in place after its evaluation")
+            return self._velocity(s, t, residuals, distances)
+
+        return FieldEvaluation(t, residuals, distances, solve)
+
+    @torch.no_grad()
+    def _velocity(self, s: Tensor, t: Tensor, residuals: Tensor, distances: Tensor):
+        """``(ṡ (P,), foot-point velocities (M, d))`` at ``s`` with foot points ``t (M,)``
+        and ``residuals (M, d)``."""
         family, data = self.family, self.data
         m = data.shape[0]
-        t = family.foot_points(s, data, exhaustive=self.exhaustive_search)
         end = family.end_mask(t)
         weight = torch.where(end, self.end_weight, self.normal_weight)
         if self.point_weights is not None:
             weight = weight * self.point_weights
         if self.loss != "l2":
-            distances = (family.points(s, t) - data).norm(dim=1)
             weight = weight * loss_weights(distances, self.loss, self.loss_scale)
-        targets = data
         if self.pin_ends > 0 and not family.closed:
             # The pins are two more rows at the curve's ends with their whole residual.
-            t = torch.cat([t, torch.tensor(family.domain, dtype=t.dtype, device=t.device)])
+            ends = torch.tensor(family.domain, dtype=t.dtype, device=t.device)
+            t = torch.cat([t, ends])
             end = torch.cat([end, end.new_ones(2)])
             weight = torch.cat([weight, weight.new_full((2,), self.pin_ends)])
-            targets = torch.cat([data, data[[0, -1]]])
-        residuals = targets - family.points(s, t)
+            residuals = torch.cat([residuals, data[[0, -1]] - family.points(s, ends)])
         tangent = family.tangents(s, t)
         unit = tangent / tangent.norm(dim=1, keepdim=True).clamp(min=torch.finfo(s.dtype).tiny)
         # Interior foot points see only the normal plane; ends see the whole space.
@@ -194,6 +228,4 @@ class GaussNewtonField(nn.Module):
         sdot = solve_normal_equations(rows, root[:, None] * normal_res, damping=self.damping,
                                       scale=scale, extra=extra, band_order=family.band_order(),
                                       method=self.solver, free=free)
-        residuals = residuals[:m]
-        velocities = jac.apply(sdot)[:m]
-        return FieldEvaluation(sdot, t[:m], residuals, residuals.norm(dim=1), velocities)
+        return sdot, jac.apply(sdot)[:m]

@@ -131,8 +131,10 @@ class Runs:
 _GALLOP = 2
 _LEVELS = 3
 _DENSE = 32
-# Blocks of data whose runs are searched in step hold about this many runs.
+# Blocks of data whose runs are searched in step hold about this many runs, and at
+# least this many points.
 _BLOCK_RUNS = 256
+_MIN_BLOCK = 256
 # Runs followed one at a time where a block's runs do not meet the previous block's,
 # before a joint is set at one of its points.
 _REPAIRS = 2
@@ -240,8 +242,11 @@ def _greedy(seq: np.ndarray, tol: float) -> list[tuple[int, int]]:
     stays where the two runs span what two runs of the search would.  (One short run
     there instead, with blocks of 32 runs, cost the 3,000-point helix 81 segments.)"""
     last = seq.shape[0] - 1
-    typical = typical_run(seq, tol)
-    size = max(256, _BLOCK_RUNS * typical)
+    # The typical run sizes the blocks; data shorter than the smallest block are one
+    # block, whose search fits the most stops up front instead (the probes cost as much
+    # as the search on a 40-point path).
+    typical = typical_run(seq, tol) if last > _MIN_BLOCK else _DENSE
+    size = max(_MIN_BLOCK, _BLOCK_RUNS * typical)
     firsts = np.arange(0, last, size)
     ends = np.append(firsts[1:], last)
     after, current = {}, firsts.copy()
