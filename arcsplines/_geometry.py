@@ -3,7 +3,9 @@
 Every segment of an arc spline is stored by its control points ``a, c, b`` (start,
 tangent intersection, end) and weight ``w = cos φ``, φ the half sweep angle (w < 0 for
 an arc longer than a semicircle).  Functions take leading batch dimensions ``...`` and
-work the same under ``torch.func.vmap``; ``d`` is 2 or 3.
+work the same under ``torch.func.vmap``; ``d`` is 2 or 3.  The row-wise ones
+(``@batched_rows``) run once for all the fits of a batch
+(:func:`evolution.engine.run_batch`) that call them with the same column shapes.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import math
 import torch
 from torch import Tensor
 
-from evolution.engine import row_dot
+from evolution.engine import batched_rows, row_dot
 
 _TINY = 1e-300
 
@@ -110,6 +112,7 @@ def tangent_arc_control(kept: Tensor, tangent: Tensor, point: Tensor) -> Tensor:
     return kept + reach[..., None] * tangent
 
 
+@batched_rows
 def primary_controls(m: Tensor, h: Tensor, k: Tensor, w: Tensor, frame: Tensor):
     """Control points and weight of primary arcs, eq. (4).
 
@@ -129,6 +132,7 @@ def primary_controls(m: Tensor, h: Tensor, k: Tensor, w: Tensor, frame: Tensor):
     return a, c, b, weight
 
 
+@batched_rows
 def biarc_controls(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Tensor):
     """The two arcs of the biarc with shape parameter ℓ, eqs. (6)-(8).
 
@@ -214,6 +218,7 @@ def rotate_axes_derivative(frame: Tensor, w: Tensor, axes=None) -> tuple[Tensor,
             -(rotated @ _skew(eye[1]).expand_as(wx) @ j_r))
 
 
+@batched_rows
 def primary_derivatives(m: Tensor, h: Tensor, k: Tensor, w: Tensor, frame: Tensor) -> Tensor:
     """``∂(a, c, b, weight)/∂(m, h, k, w)`` of :func:`primary_controls`: ``(..., 3d + 1,
     q)``, rows ``a, c, b`` (d each) and the weight, columns ``m`` (d), ``h``, ``k`` and
@@ -231,12 +236,16 @@ def primary_derivatives(m: Tensor, h: Tensor, k: Tensor, w: Tensor, frame: Tenso
     dc = torch.cat([eye, zero, u2[..., None], k[..., None, None] * du2], -1)
     db = torch.cat([eye, (-2 * h)[..., None, None] * u1[..., None], zero, -h2[..., None, None] * du1], -1)
     # weight = h² / √(h⁴ + k²)
-    root3 = (h2 * h2 + k * k).clamp(min=_TINY) ** 1.5
+    # q^1.5 as q √q: torch's pow rounds a row differently by where it lies in the tensor
+    # (its vector and scalar loops), which a batch's merged call must not.
+    q4 = (h2 * h2 + k * k).clamp(min=_TINY)
+    root3 = q4 * q4.sqrt()
     dweight = torch.cat([m.new_zeros(*shape, d), (2 * h * k * k / root3)[..., None],
                          (-h2 * k / root3)[..., None], m.new_zeros(*shape, r)], -1)
     return torch.cat([da, dc, db, dweight[..., None, :]], -2)
 
 
+@batched_rows
 def biarc_derivatives(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Tensor,
                       db: Tensor, dc: Tensor, da_next: Tensor, dc_next: Tensor,
                       dell: Tensor) -> Tensor:
@@ -318,12 +327,14 @@ def bernstein_weights(u: Tensor, w: Tensor):
     return b0, b1, b2, b0 + b1 + b2
 
 
+@batched_rows
 def evaluate(a: Tensor, c: Tensor, b: Tensor, w: Tensor, u: Tensor) -> Tensor:
     """Points of rational quadratic segments at local parameters ``u: (...)``."""
     b0, b1, b2, total = bernstein_weights(u, w)
     return (b0[..., None] * a + b1[..., None] * c + b2[..., None] * b) / total[..., None]
 
 
+@batched_rows
 def derivative(a: Tensor, c: Tensor, b: Tensor, w: Tensor, u: Tensor) -> Tensor:
     """``dy/du`` of rational quadratic segments, ``(..., d)``."""
     b0, b1, b2, total = bernstein_weights(u, w)
@@ -334,6 +345,7 @@ def derivative(a: Tensor, c: Tensor, b: Tensor, w: Tensor, u: Tensor) -> Tensor:
 
 
 # ---------------------------------------------------------- arcs as circles
+@batched_rows
 def arc_frame(a: Tensor, c: Tensor, b: Tensor, w: Tensor):
     """Chord midpoint, chord direction, apex direction, half chord, sin φ.
 
@@ -352,6 +364,7 @@ def arc_frame(a: Tensor, c: Tensor, b: Tensor, w: Tensor):
     return mid, ex, ey, half, sin_phi
 
 
+@batched_rows
 def arc_circles(mid: Tensor, ey: Tensor, half: Tensor, sin_phi: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
     """Centre ``(..., d)`` and radius ``(...)`` of each arc's circle from its
     :func:`arc_frame` (``mid, ey, half, sin_phi``) and weight ``w``; a line (sin φ = 0)
@@ -360,6 +373,7 @@ def arc_circles(mid: Tensor, ey: Tensor, half: Tensor, sin_phi: Tensor, w: Tenso
     return mid - ey * (radius * w)[..., None], radius
 
 
+@batched_rows
 def bounding_balls(a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
     """Balls ``(centre (..., d), radius (...))`` holding each arc.
 
@@ -376,6 +390,7 @@ def bounding_balls(a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> tuple[Tensor, 
     return centre, radius * (1 + 1e-12)
 
 
+@batched_rows
 def closest_parameter(q: Tensor, a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> Tensor:
     """Local parameter ``u ∈ [0, 1]`` of the point of each arc closest to ``q``.
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from evolution.engine import batched_rows
+
 from . import _geometry as geo
 from ._family import MIN_CHORD, MIN_WEIGHT, ArcSplineFamily
 
@@ -72,16 +74,28 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
     ``targets = (centre, radius, normal, line_point, line_dir, is_line)``, one target per
     biarc (``(n_biarcs, d)`` and ``(n_biarcs,)`` tensors), or R sets of them one after
     the other (``(R · n_biarcs, ...)``: one search for all, R · n_biarcs roots back;
-    the search's cost is mostly per call)."""
+    the search's cost is mostly per call, and in a batch of fits one search serves all
+    of them: :func:`_joint_roots`)."""
     m, h, k, w, ell = family.split(s)
     nb = family.num_biarcs
     a, c, b, _ = geo.primary_controls(m, h, k, w, family.frames)
     nxt = torch.arange(1, nb + 1, device=s.device) % family.primaries
     rows = torch.arange(nb, device=s.device).repeat(targets[0].shape[0] // nb)
-    ell = ell[rows]
-    ends = (b[:nb][rows], c[:nb][rows], a[nxt][rows], c[nxt][rows])
-    grid = ell[:, None] * _GRID.to(s)                                          # (B, G)
-    circ = targets
+    return _joint_roots(b[:nb][rows], c[:nb][rows], a[nxt][rows], c[nxt][rows], ell[rows], *targets,
+                        ell.new_full((rows.shape[0],), float(size)))
+
+
+@batched_rows
+def _joint_roots(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Tensor, centre: Tensor,
+                 radius: Tensor, normal: Tensor, line_point: Tensor, line_dir: Tensor,
+                 is_line: Tensor, size: Tensor) -> Tensor:
+    """:func:`_biarc_roots` of ``B`` biarcs given by their ends' controls ``b, c, a_next,
+    c_next (B, d)`` and current ``ell (B,)``, each with its target circle or line
+    (``(B, d)`` and ``(B,)``) and the size of its curve ``(B,)``: ``(B,)`` roots, NaN
+    where there is none.  Row-wise (the root search stops row by row)."""
+    ends = (b, c, a_next, c_next)
+    grid = ell[:, None] * _GRID.to(ell)                                          # (B, G)
+    circ = (centre, radius, normal, line_point, line_dir, is_line)
 
     def expand(x, shape):
         return x.reshape(x.shape[0], *([1] * (len(shape) - 1)), *x.shape[1:]).expand(*shape, *x.shape[1:])
@@ -100,7 +114,7 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
     change = (torch.sign(values[:, :-1]) * torch.sign(values[:, 1:]) <= 0) & ok[:, :-1] & ok[:, 1:]
     # The root nearest the current ℓ (factor 1 of the grid).
     centre_index = int((_GRID - 1).abs().argmin())
-    distance = (torch.arange(grid.shape[1] - 1, device=s.device) - centre_index).abs()
+    distance = (torch.arange(grid.shape[1] - 1, device=ell.device) - centre_index).abs()
     distance = torch.where(change, distance, torch.full_like(distance, 10 ** 6))
     best = distance.argmin(1)
     found = distance.gather(1, best[:, None])[:, 0] < 10 ** 6
@@ -114,9 +128,10 @@ def _biarc_roots(family: ArcSplineFamily, s: Tensor, targets, size: float) -> Te
 
 
 def _bracketed_root(f, lo: Tensor, hi: Tensor, f_lo: Tensor, f_hi: Tensor, wanted: Tensor,
-                    accuracy: float) -> Tensor:
+                    accuracy) -> Tensor:
     """Roots ``(B,)`` of ``f`` (batched: ``(B,) -> (B,)``) in brackets ``[lo, hi]`` with
-    values ``f_lo, f_hi`` of opposite sign where ``wanted`` (all ``(B,)``; the other rows
+    values ``f_lo, f_hi`` of opposite sign where ``wanted`` (all ``(B,)``, as is
+    ``accuracy`` or a number; the other rows
     give whatever).  The Illinois variant of regula falsi converges superlinearly where
     bisection gains one bit a call, and the calls are the cost; a bisection is taken
     instead where :data:`_SAFEGUARD` steps did not halve the bracket (a jump in ``f``).  A

@@ -182,12 +182,23 @@ def _paths_case(size: str) -> dict:
     started = time.perf_counter()
     alone = [arcsplines.fit(path, tol=TOL, warn=False) for path in paths]
     one_by_one = time.perf_counter() - started
-    same = all(torch.equal(a.curve.s, b.curve.s) for a, b in zip(results, alone))
+    # Batch against loop: the largest parameter difference over the path's extent.
+    difference = max(_parameter_difference(a, b) / float((torch.as_tensor(p).amax(0) - torch.as_tensor(p).amin(0)).norm())
+                     for a, b, p in zip(results, alone, paths))
     spline = sum(_splprep_seconds(path, TOL) for path in paths)
     return dict(seconds=seconds, paths=count, one_by_one_seconds=one_by_one, splprep_seconds=spline,
                 converged=sum(r.converged for r in results), pieces=sum(len(r.pieces()) for r in results),
-                same_as_one_by_one=same, workers=os.cpu_count(),
+                difference_from_one_by_one=difference, workers=os.cpu_count(),
                 peak_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20)
+
+
+def _parameter_difference(a, b) -> float:
+    """The largest difference between two fits' shape parameters (inf where their
+    topologies differ)."""
+    pa, pb = list(a.curve.parameters()), list(b.curve.parameters())
+    if len(pa) != len(pb) or any(x.shape != y.shape for x, y in zip(pa, pb)):
+        return math.inf
+    return max((float((x - y).detach().abs().max()) for x, y in zip(pa, pb) if x.numel()), default=0.0)
 
 
 def _paths_line(key: str, row: dict) -> str:
@@ -202,12 +213,12 @@ def _paths_line(key: str, row: dict) -> str:
             f"{_fmt(row.get('splprep_seconds'), '>9.4f')} "
             f"{_fmt(row['seconds'] / row['splprep_seconds'] if row.get('splprep_seconds') else None, '>9.0f')} "
             f"{_fmt(row.get('converged'), '>6d')} {_fmt(row.get('pieces'), '>7d')} "
-            f"{'' if 'same_as_one_by_one' not in row else ('same' if row['same_as_one_by_one'] else 'DIFFER'):>5s}  {met}")
+            f"{_fmt(row.get('difference_from_one_by_one'), '>8.0e')}  {met}")
 
 
 def _paths_table(sizes, timeout: float) -> dict:
     print(f"{'case':14s} {'paths':>6s} {'time/s':>9s} {'loop/s':>10s} {'splprep/s':>9s} {'/splprep':>9s} "
-          f"{'conv':>6s} {'pieces':>7s} {'=loop':>5s}  target")
+          f"{'conv':>6s} {'pieces':>7s} {'Δ/size':>8s}  target")
     table = {}
     for size in sizes:
         key = f"paths:{size}"

@@ -199,7 +199,7 @@ def test_bench_scaling_quick_writes_its_table(tmp_path):
     paths = json.loads((tmp_path / "bench_scaling" / "bench_scaling.json").read_text())["paths"]
     for key in ("paths:10", "paths:30"):
         row = paths["cases"][key]
-        assert row["same_as_one_by_one"] and row["converged"] == row["paths"]
+        assert row["difference_from_one_by_one"] <= 1e-9 and row["converged"] == row["paths"]
     assert paths["cases"]["paths:one"]["seconds"] > 0 and paths["slope"] > 0
 
 

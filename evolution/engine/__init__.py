@@ -17,11 +17,14 @@ evolves any family's shape parameters ``s (P,)`` under ds/dτ = F(s):
   numeric kernels the families share.
 - :func:`stray_distance`, :func:`polyline_distance` — how far a curve strays from its data.
 - :func:`as_points`, :func:`extent`, :func:`grid_step` — input checks and data sizes.
+- :func:`run_batch`, :func:`batched`, :func:`batched_rows` — many fits as one batch: each
+  fit a fibre, the kernels marked batched run once for all the fibres waiting on them.
 
 Nothing here knows the fitting strategy (:mod:`evolution.fitting`) or files
 (:mod:`evolution.io`).
 """
 
+from ._batch import BATCH_WIDTH, batched, batched_rows, run_batch
 from ._data import as_points, densify, extent, grid_step, warn_if_below_resolution
 from ._diagnostics import polyline_distance, sampled_stray, stray_distance, stray_limit
 from ._evolve import (EXPLICIT, STRAY, EvolutionResult, FitResult, StepRecord, Stopping, evolve,
@@ -45,4 +48,6 @@ __all__ = [
     # diagnostics and input checks
     "stray_distance", "stray_limit", "sampled_stray", "polyline_distance", "STRAY", "as_points",
     "densify", "extent", "grid_step", "warn_if_below_resolution",
+    # many fits as one batch
+    "run_batch", "batched", "batched_rows", "BATCH_WIDTH",
 ]

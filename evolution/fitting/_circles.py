@@ -14,6 +14,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..engine import batched
+
 __all__ = ["circle_fit"]
 
 def _row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -29,11 +31,21 @@ def _row_norms(a: np.ndarray) -> np.ndarray:
     return np.sqrt(_row_dot(a, a))
 
 
+def _padded_width(count: int) -> int:
+    """The length runs of at most ``count`` points are padded to: a power of two up to
+    256, then a multiple of 256.  Few widths, so that in a batch of fits
+    (:func:`evolution.engine.run_batch`) the circle fits of many fits share a call."""
+    if count <= 256:
+        return 1 << max(2, (count - 1).bit_length())
+    return -(-count // 256) * 256
+
+
 def _windows(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray):
-    """The runs ``seq[start..stop]`` (inclusive) padded to one length: points
-    ``(B, L, d)`` (a run's last point repeated) and ``mask (B, L)``."""
+    """The runs ``seq[start..stop]`` (inclusive) padded to one length
+    (:func:`_padded_width`): points ``(B, L, d)`` (a run's last point repeated) and
+    ``mask (B, L)``."""
     count = stops - starts + 1
-    offsets = np.arange(int(count.max()))
+    offsets = np.arange(_padded_width(int(count.max())))
     index = np.minimum(starts[:, None] + offsets, stops[:, None])
     return seq[index], offsets < count[:, None]
 
@@ -51,7 +63,7 @@ def _solve3(m: np.ndarray, r: np.ndarray):
     with np.errstate(divide="ignore", invalid="ignore"):
         x = np.stack([c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
                       c02 * r0 + c12 * r1 + c22 * r2], 1) / det[:, None]
-    return x, np.abs(det) > 1e-12 * scale ** 3
+    return x, np.abs(det) > 1e-12 * scale * scale * scale
 
 
 def _least_squares(a: np.ndarray, b: np.ndarray, mask: np.ndarray, wanted: np.ndarray) -> np.ndarray:
@@ -95,12 +107,34 @@ def _circle_fit(points: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
     return centre[0], radius[0], normal[0], deviation[0], direction[0]
 
 
+def _fits_key(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
+    return points.shape[1:], points.dtype, int(iterations), float(line_tol)
+
+
+def _fits_stack(calls: list) -> list:
+    """:func:`_circle_fits` of the runs of several calls at once, each call's back."""
+    bound = [_fits_arguments(*args, **kwargs) for args, kwargs in calls]
+    _, _, iterations, line_tol = bound[0]
+    counts = np.cumsum([b[0].shape[0] for b in bound])[:-1]
+    out = _fit_circles(np.concatenate([b[0] for b in bound]), np.concatenate([b[1] for b in bound]),
+                       iterations, line_tol)
+    parts = [np.split(x, counts) for x in out]
+    return [tuple(p[i] for p in parts) for i in range(len(calls))]
+
+
+def _fits_arguments(points, mask, iterations=4, line_tol=0.0):
+    return points, mask, iterations, line_tol
+
+
 @np.errstate(all="ignore")  # degenerate runs (two points, collinear ones) give NaNs that are then lines
-def _circle_fits(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
+def _fit_circles(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line_tol: float = 0.0):
     """:func:`circle_fit` of many runs at once: ``points (B, L, d)`` float64, the points
     of run b where ``mask[b]`` (the first ones, at least two).  The run search fits
     thousands of runs of a few points each, where a call's cost is numpy's per-call
-    overhead, so they are fitted together.
+    overhead, so they are fitted together, and in a batch of fits
+    (:func:`evolution.engine.run_batch`) the calls of every fit with runs of the same
+    padded length are one call (``_circle_fits``): each run's fit is row-wise, the same
+    whatever runs share the call.
 
     Returns ``(centre (B, d), radius (B,), normal (B, d) or (B, 1), deviation (B, L),
     direction (B, d))`` as numpy arrays, deviations zero outside the mask.
@@ -172,6 +206,9 @@ def _circle_fits(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line
     return (np.where(line[:, None], centroid, centre_world), np.where(line, np.inf, radius * scale),
             np.where(line[:, None], 0.0, normal), np.where(line[:, None], line_dev, circle_dev),
             world_dir)
+
+
+_circle_fits = batched(_fits_key, _fits_stack)(_fit_circles)
 
 
 def _arc_frames(points: np.ndarray, mask: np.ndarray, centre, radius, normal, direction):

@@ -1,10 +1,12 @@
-"""Many curves at once: one fit per point set, on the local cores or on any
+"""Many curves at once: one fit per point set, in batches whose fits run as one state
+loop (:func:`evolution.engine.run_batch`), on the local cores or on any
 ``concurrent.futures.Executor`` (a Dask cluster's included)."""
 
 from __future__ import annotations
 
 import multiprocessing
 import os
+import functools
 import pickle
 import sys
 import warnings
@@ -12,6 +14,8 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from typing import Callable, Sequence
 
 import torch
+
+from ..engine import BATCH_WIDTH, run_batch
 
 __all__ = ["fit_many"]
 
@@ -22,21 +26,24 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def _fit_one(fit: Callable, points, options: dict) -> bytes:
-    """One fit, its result (or the error it raised) and its warnings, pickled by the
-    standard pickler: tensors travel as bytes, not as shared-memory handles, whatever
-    the executor."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+def _run_jobs(fit: Callable, jobs: list) -> list[tuple]:
+    """The fits of ``jobs``, ``[(points, options), ...]``, as one batch
+    (:func:`evolution.engine.run_batch`: the fits' kernels run once for the whole
+    batch): ``(result or the error it raised, warnings)`` of each."""
+    return run_batch([functools.partial(fit, points, **options) for points, options in jobs])
+
+
+def _fit_jobs(fit: Callable, jobs: list) -> list[bytes]:
+    """:func:`_run_jobs`, each outcome pickled by the standard pickler: tensors travel
+    as bytes, not as shared-memory handles, whatever the executor."""
+    out = []
+    for outcome, messages in _run_jobs(fit, jobs):
         try:
-            outcome = fit(points, **options)
-        except Exception as error:          # noqa: BLE001 - the error is the slot's result
-            outcome = error
-    messages = [(str(w.message), w.category) for w in caught]
-    try:
-        return pickle.dumps((outcome, messages))
-    except Exception as error:              # noqa: BLE001
-        return pickle.dumps((RuntimeError(f"the result could not be sent back: {error}"), messages))
+            out.append(pickle.dumps((outcome, messages)))
+        except Exception as error:              # noqa: BLE001
+            out.append(pickle.dumps((RuntimeError(f"the result could not be sent back: {error}"),
+                                     messages)))
+    return out
 
 
 def fit_many(fit: Callable, point_sets: Sequence, *, executor: Executor | None = None,
@@ -54,7 +61,10 @@ def fit_many(fit: Callable, point_sets: Sequence, *, executor: Executor | None =
             ``workers=1`` and no executor, the fits run here.  Each task is a batch of
             point sets (``BATCHES_PER_WORKER × workers`` batches of about equal total
             size; give a cluster's ``workers``), so a task's fixed cost is paid per
-            batch, not per curve.
+            batch, not per curve; a task fits its point sets together, as one state
+            loop of at most :data:`~evolution.engine.BATCH_WIDTH` fits
+            (:func:`evolution.engine.run_batch`), each with its own steps, stopping,
+            refinement and result, equal to its fit alone.
         progress: show a progress bar (tqdm, on stderr).
         each: optional options per point set (e.g. ``closed``), added to ``options``.
         options: passed to ``fit`` for every point set.
@@ -83,20 +93,21 @@ def fit_many(fit: Callable, point_sets: Sequence, *, executor: Executor | None =
                                              mp_context=multiprocessing.get_context(method))
     try:
         if executor is None:
-            outcomes = ((i, _fit_one(fit, points, {**options, **each[i]}))
-                        for i, points in enumerate(point_sets))
-            for i, payload in outcomes:
-                slots[i] = _unpack(payload, i)
-                bar.update(1)
+            for first in range(0, len(point_sets), BATCH_WIDTH):
+                batch = range(first, min(first + BATCH_WIDTH, len(point_sets)))
+                outcomes = _run_jobs(fit, [(point_sets[i], {**options, **each[i]}) for i in batch])
+                for i, outcome in zip(batch, outcomes):
+                    slots[i] = _delivered(outcome, i)
+                bar.update(len(batch))
         else:
-            futures = {executor.submit(_fit_batch, fit, [(point_sets[i], {**options, **each[i]}) for i in batch]):
+            futures = {executor.submit(_fit_jobs, fit, [(point_sets[i], {**options, **each[i]}) for i in batch]):
                        batch for batch in _batches(point_sets, workers)}
             for future in as_completed(futures):
                 batch = futures[future]
                 error = future.exception()
                 payloads = [None] * len(batch) if error is not None else future.result()
                 for i, payload in zip(batch, payloads):
-                    slots[i] = error if error is not None else _unpack(payload, i)
+                    slots[i] = error if error is not None else _delivered(pickle.loads(payload), i)
                 bar.update(len(batch))
     finally:
         bar.close()
@@ -105,13 +116,11 @@ def fit_many(fit: Callable, point_sets: Sequence, *, executor: Executor | None =
     return slots
 
 
-def _fit_batch(fit: Callable, jobs: list) -> list[bytes]:
-    """:func:`_fit_one` for each ``(points, options)`` of a batch, in one task."""
-    return [_fit_one(fit, points, options) for points, options in jobs]
-
-
-#: Batches per worker: enough to even out the load, few enough that each task's fixed
-#: cost (sending the fit, the points and the results) is paid rarely.
+#: Batches per worker: enough to even out the load (the fits of 100 slicer paths took
+#: 5.5 to 10.3 s in four tasks: two a worker lose a third of the time to the slowest),
+#: few enough that each task's fixed cost (sending the fit, the points and the results)
+#: is paid rarely and that a task's fits share their kernels widely
+#: (:func:`evolution.engine.run_batch`).
 BATCHES_PER_WORKER = 4
 
 
@@ -128,8 +137,9 @@ def _batches(point_sets: Sequence, workers: int) -> list[list[int]]:
     return [sorted(b) for b in batches if b]
 
 
-def _unpack(payload: bytes, index: int):
-    outcome, messages = pickle.loads(payload)
+def _delivered(outcome_and_warnings: tuple, index: int):
+    """The outcome, its warnings raised again here, naming the point set."""
+    outcome, messages = outcome_and_warnings
     for message, category in messages:
         warnings.warn(f"point set {index}: {message}", category, stacklevel=3)
     return outcome
