@@ -26,7 +26,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from evolution.engine import (LocalJacobian, ShapeFamily, Window, candidate_pairs, closest_on_candidates,
+from evolution.engine import (LocalJacobian, ShapeFamily, Window, batched, candidate_pairs,
+                              closest_on_candidates, first_minimum, padded_candidate_pairs,
                               row_dot)
 
 from . import _geometry as geo
@@ -46,6 +47,10 @@ MIN_CHORD = 1e-7
 
 #: (points × segments) per chunk of the exhaustive (reference) foot-point search.
 _EXHAUSTIVE_PAIRS = 1 << 21
+
+#: A curve of at most this many (points × segments) tests every pair for its foot points
+#: in one padded call (:func:`_small_feet`), which the fits of a batch share.
+SMALL_FEET = 1 << 12
 
 
 @dataclass(frozen=True)
@@ -292,6 +297,8 @@ class ArcSplineFamily(ShapeFamily):
         segment (the paper's Remark 3; the reference).
         """
         ctl = self.controls(s)
+        if not exhaustive and data.shape[0] * self.num_segments <= SMALL_FEET:
+            return _small_feet(ctl.a, ctl.c, ctl.b, ctl.w, data)
         if exhaustive:
             out = []
             for chunk in data.split(max(1, _EXHAUSTIVE_PAIRS // self.num_segments)):
@@ -566,3 +573,68 @@ def arcs_to_spline(a: Tensor, c: Tensor, b: Tensor, w: Tensor, *, closed: bool, 
     family = ArcSplineFamily(frames.to(like), closed)
     w_chart = m.new_zeros(n, _rotation_size(a.shape[1]))
     return family, family.join(m, h, k, w_chart, ell)
+
+
+# ------------------------------------------------------- small curves, batched
+def _small_key(a, c, b, w, data):
+    # Curves of like size share a call, so that the padding stays small.
+    return a.shape[1], a.dtype, a.device, (a.shape[0] - 1).bit_length(), (data.shape[0] - 1).bit_length()
+
+
+def _small_stack(calls):
+    return _feet_of([args for args, _ in calls])
+
+
+@batched(_small_key, _small_stack)
+def _small_feet(a: Tensor, c: Tensor, b: Tensor, w: Tensor, data: Tensor) -> Tensor:
+    """Foot parameters ``(M,)`` of ``data (M, d)`` on the segments ``a, c, b (S, d)``,
+    ``w (S,)`` of a small curve: every (point, segment) pair whose box is within the
+    point's distance to its nearest probe is solved (the pruned search's result, which
+    it reaches by testing every pair at these sizes).  In a batch of fits the curves of
+    all waiting fits are searched in one padded call (:func:`_feet_of`)."""
+    return _feet_of([(a, c, b, w, data)])[0]
+
+
+def _feet_of(curves: list) -> list[Tensor]:
+    """:func:`_small_feet` of each ``(a, c, b, w, data)`` of ``curves``, padded to one
+    size: each curve's foot points as it alone would get them."""
+    count = len(curves)
+    segments = [x[0].shape[0] for x in curves]
+    points = [x[4].shape[0] for x in curves]
+    s_max, m_max = max(segments), max(points)
+
+    def padded(x, rows):
+        return torch.cat([x, x[-1:].expand(rows - x.shape[0], *x.shape[1:])]) if x.shape[0] < rows else x
+
+    a, c, b, w, data = (torch.stack([padded(x[j], m_max if j == 4 else s_max) for x in curves])
+                        for j in range(5))
+    device = a.device
+    seg_ok = torch.arange(s_max, device=device) < torch.tensor(segments, device=device)[:, None]
+    point_ok = torch.arange(m_max, device=device) < torch.tensor(points, device=device)[:, None]
+    flat = [x.reshape(count * s_max, *x.shape[2:]) for x in (a, c, b, w)]
+    centre, radius = (x.reshape(count, s_max, *x.shape[1:]) for x in geo.bounding_balls(*flat))
+    middle = geo.evaluate(*flat, flat[3].new_full(flat[3].shape, 0.5)).reshape(a.shape)
+    last = (torch.tensor(segments, device=device) - 1)[:, None]
+    end = b.gather(1, last[..., None].expand(count, 1, b.shape[2]))
+    # Probes as the pruned search orders them: segment starts, the last end, middles.
+    probes = torch.cat([a, end, middle], 1)
+    probe_ok = torch.cat([seg_ok, seg_ok[:, :1], seg_ok], 1)
+    index = torch.arange(s_max, device=device).expand(count, s_max)
+    owner = torch.cat([index, last, index], 1)
+    # Rounding in the bounds must never prune the true segment: a relative slack, and an
+    # absolute one for coordinates far from the origin.
+    eps = torch.finfo(a.dtype).eps
+    scale = torch.maximum(torch.where(point_ok[..., None], data.abs(), 0).flatten(1).amax(1),
+                          torch.where(seg_ok[..., None], centre.abs(), 0).flatten(1).amax(1))
+    reach = (radius * (1 + 1e3 * eps) + (1e3 * eps * scale)[:, None])[..., None]
+    curve, point, seg = padded_candidate_pairs(data, point_ok, probes, probe_ok, owner,
+                                               centre - reach, centre + reach, seg_ok)
+    q = data[curve, point]
+    rows = [x[curve, seg] for x in (a, c, b, w)]
+    u = geo.closest_parameter(q, *rows)
+    gap = geo.evaluate(*rows, u) - q
+    t = seg.to(a.dtype) + u
+    slot = curve * m_max + point
+    pick = first_minimum(slot, row_dot(gap, gap), count * m_max, seg)
+    feet = t[pick].reshape(count, m_max)
+    return [feet[k, :points[k]] for k in range(count)]

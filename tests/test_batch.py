@@ -186,3 +186,29 @@ def test_a_mixed_batch_equals_the_fits_one_by_one(family):
         size = float(torch.as_tensor(points).nan_to_num().abs().max())
         _assert_same_fit(one, result, size)
     assert isinstance(batch[4 if family is arcsplines else 3], ValueError)
+
+
+def test_small_curves_foot_points_are_the_pruned_searchs_alone_and_merged(monkeypatch):
+    from arcsplines import _family
+
+    generator = torch.Generator().manual_seed(5)
+    calls, feet = [], []
+    for seed, closed in ((1, False), (2, False), (3, True)):
+        points = torch.as_tensor(slicer_arc_chain(40, seed=seed))
+        fit = arcsplines.fit(points, tol=TOL, closed=closed, corners=False, warn=False)
+        family, s = fit.curve.family, fit.curve.s.detach()
+        query = points + 0.05 * torch.randn(points.shape, dtype=points.dtype, generator=generator)
+        ctl = family.controls(s)
+        calls.append(((ctl.a, ctl.c, ctl.b, ctl.w, query), {}))
+        feet.append(family.foot_points(s, query))
+        monkeypatch.setattr(_family, "SMALL_FEET", 0)
+        assert torch.equal(family.foot_points(s, query), feet[-1])     # the pruned search
+        monkeypatch.setattr(_family, "SMALL_FEET", 1 << 12)
+        # A brute-force reference: the nearest of dense samples of every segment.
+        u = torch.linspace(0, 1, 2001, dtype=s.dtype)
+        t = (torch.arange(family.num_segments, dtype=s.dtype)[:, None] + u).flatten()
+        nearest = (query[:, None] - family.points(s, t).detach()[None]).norm(dim=-1).min(1).values
+        found = (family.points(s, feet[-1]).detach() - query).norm(dim=1)
+        assert bool((found <= nearest + 1e-12).all())       # never farther than any sample
+    for merged, alone in zip(_family._feet_of([args for args, _ in calls]), feet):
+        assert torch.equal(merged, alone)
