@@ -59,12 +59,12 @@ def batched(key: Callable[..., Hashable], stack: Callable[[list], list]):
     """Mark a numerical kernel whose calls from the fibres of a batch are merged.
 
     ``key(*args, **kwargs)``: calls with equal keys can be merged (the same settings and
-    column shapes), ``None`` for a call that runs alone; ``stack(calls)``: runs a list of ``(args, kwargs)`` as one call and
-    returns each call's result, in order, exactly as the kernel alone would give it.
-    Outside a batch, and for a call that needs gradients (a tensor argument requires
-    them), the kernel is called as it is; merged calls run without gradients.  Where
-    a merged call raises, each of its
-    calls is run alone, so that only the fibre with the bad input sees the error."""
+    column shapes), ``None`` for a call that runs alone.  ``stack(calls)``: runs a list
+    of ``(args, kwargs)`` as one call and returns each call's result, in order, exactly
+    as the kernel alone would give it.  Outside a batch, and for a call that needs
+    gradients (a tensor argument requires them), the kernel is called as it is; merged
+    calls run without gradients.  Where a merged call raises, each of its calls is run
+    alone, so that only the fibre with the bad input sees the error."""
     def decorate(function):
         @functools.wraps(function)
         def call(*args, **kwargs):
@@ -104,9 +104,11 @@ def batched_rows(function):
     and an output's row ``i`` depends on row ``i`` of the inputs alone, by arithmetic
     that does not depend on the other rows (torch's elementwise arithmetic, square
     roots and trigonometry round a row alike wherever it lies in a tensor; its ``pow``
-    with a fractional exponent does not: write ``q ** 1.5`` as ``q * q.sqrt()``).  Calls with the same column shapes, dtypes
-    and other arguments are merged by stacking their rows.  A call whose tensors differ
-    in rows, or that needs gradients, runs alone."""
+    with a fractional exponent does not: write ``q ** 1.5`` as ``q * q.sqrt()``).
+
+    Calls with the same column shapes, dtypes and other arguments are merged by stacking
+    their rows.  A call whose tensors differ in rows, or that needs gradients, runs
+    alone."""
     def key(*args, **kwargs):
         rows, parts = None, []
         for x in (*args, *kwargs.values()):
@@ -166,6 +168,10 @@ def _run_kernel(kernel, calls: list[_Call]) -> list[tuple[str, Any]]:
 def run_batch(jobs: Sequence[Callable[[], Any]], width: int = BATCH_WIDTH) -> list[tuple[Any, list]]:
     """Run the zero-argument ``jobs`` as fibres of batches of at most ``width``, their
     :func:`batched` kernels merged (see the module's docstring).
+
+    Warnings are recorded per job; the filters are the batch's (a job that entered
+    ``warnings.catch_warnings`` itself would hold the filters of every fibre that runs
+    while it waits, so the library's fits do not).
 
     Returns:
         One ``(outcome, warnings)`` per job, in order: its return value, or the exception
