@@ -308,23 +308,15 @@ class ArcSplineFamily(ShapeFamily):
                 best = ((y - q) ** 2).sum(-1).argmin(1)
                 out.append(best.to(data.dtype) + u.gather(1, best[:, None])[:, 0])
             return torch.cat(out)
-        centre, radius = geo.bounding_balls(ctl.a, ctl.c, ctl.b, ctl.w)
-        probes = torch.cat([ctl.a, ctl.b[-1:], geo.evaluate(ctl.a, ctl.c, ctl.b, ctl.w,
-                                                            ctl.w.new_full(ctl.w.shape, 0.5))])
-        n = self.num_segments
-        owner = torch.cat([torch.arange(n), torch.tensor([n - 1]), torch.arange(n)]).to(data.device)
-        # Rounding in the bounds must never prune the true segment: a relative slack, and an
-        # absolute one for coordinates far from the origin.
-        eps = torch.finfo(data.dtype).eps
-        floor = 1e3 * eps * float(torch.cat([data.abs().max().reshape(1), centre.abs().max().reshape(1)]).max())
-        reach = (radius * (1 + 1e3 * eps) + floor)[:, None]
-        lo, hi = centre - reach, centre + reach
-        point, seg = candidate_pairs(data, probes, owner, lo, hi)
+        n, m = self.num_segments, data.shape[0]
+        probes, _, owner, lo, hi, _, _ = _search_boxes(ctl.a[None], ctl.c[None], ctl.b[None], ctl.w[None],
+                                                       data[None], [n], [m])
+        lo, hi = lo[0], hi[0]
+        point, seg = candidate_pairs(data, probes[0], owner[0], lo, hi)
 
         def solve(point, seg):
-            u = geo.closest_parameter(data[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
-            gap = geo.evaluate(ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg], u) - data[point]
-            return seg.to(data.dtype) + u, row_dot(gap, gap)
+            u, d2 = _pair_distances(data[point], ctl.a[seg], ctl.c[seg], ctl.b[seg], ctl.w[seg])
+            return seg.to(data.dtype) + u, d2
 
         return closest_on_candidates(data, point, seg, lo, hi, solve)
 
@@ -595,6 +587,44 @@ def _small_feet(a: Tensor, c: Tensor, b: Tensor, w: Tensor, data: Tensor) -> Ten
     return _feet_of([(a, c, b, w, data)])[0]
 
 
+def _search_boxes(a: Tensor, c: Tensor, b: Tensor, w: Tensor, data: Tensor, segments: list,
+                  points: list):
+    """What the foot-point search of ``C`` curves, padded to one size, needs:
+    ``a, c, b (C, S, d)``, ``w (C, S)`` of which each curve's first ``segments[k]`` are
+    real, ``data (C, M, d)`` of which its first ``points[k]``.  Returns ``(probes
+    (C, 2S + 1, d), probe_ok, probe_owner (C, 2S + 1), lo, hi (C, S, d), seg_ok (C, S),
+    point_ok (C, M))``: the probes are each curve's segment starts, its last end and its
+    segment middles, the boxes those of the balls holding its segments."""
+    count, s_max, _ = a.shape
+    device = a.device
+    seg_ok = torch.arange(s_max, device=device) < torch.tensor(segments, device=device)[:, None]
+    point_ok = torch.arange(data.shape[1], device=device) < torch.tensor(points, device=device)[:, None]
+    flat = [x.reshape(count * s_max, *x.shape[2:]) for x in (a, c, b, w)]
+    centre, radius = (x.reshape(count, s_max, *x.shape[1:]) for x in geo.bounding_balls(*flat))
+    middle = geo.evaluate(*flat, flat[3].new_full(flat[3].shape, 0.5)).reshape(a.shape)
+    last = (torch.tensor(segments, device=device) - 1)[:, None]
+    end = b.gather(1, last[..., None].expand(count, 1, b.shape[2]))
+    probes = torch.cat([a, end, middle], 1)
+    probe_ok = torch.cat([seg_ok, seg_ok[:, :1], seg_ok], 1)
+    index = torch.arange(s_max, device=device).expand(count, s_max)
+    owner = torch.cat([index, last, index], 1)
+    # Rounding in the bounds must never prune the true segment: a relative slack, and an
+    # absolute one for coordinates far from the origin.
+    eps = torch.finfo(a.dtype).eps
+    scale = torch.maximum(torch.where(point_ok[..., None], data.abs(), 0).flatten(1).amax(1),
+                          torch.where(seg_ok[..., None], centre.abs(), 0).flatten(1).amax(1))
+    reach = (radius * (1 + 1e3 * eps) + (1e3 * eps * scale)[:, None])[..., None]
+    return probes, probe_ok, owner, centre - reach, centre + reach, seg_ok, point_ok
+
+
+def _pair_distances(q: Tensor, a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+    """Local parameters ``(N,)`` of the closest points of segments ``a, c, b (N, d)``,
+    ``w (N,)`` to ``q (N, d)``, and the squared distances ``(N,)``."""
+    u = geo.closest_parameter(q, a, c, b, w)
+    gap = geo.evaluate(a, c, b, w, u) - q
+    return u, row_dot(gap, gap)
+
+
 def _feet_of(curves: list) -> list[Tensor]:
     """:func:`_small_feet` of each ``(a, c, b, w, data)`` of ``curves``, padded to one
     size: each curve's foot points as it alone would get them."""
@@ -608,33 +638,10 @@ def _feet_of(curves: list) -> list[Tensor]:
 
     a, c, b, w, data = (torch.stack([padded(x[j], m_max if j == 4 else s_max) for x in curves])
                         for j in range(5))
-    device = a.device
-    seg_ok = torch.arange(s_max, device=device) < torch.tensor(segments, device=device)[:, None]
-    point_ok = torch.arange(m_max, device=device) < torch.tensor(points, device=device)[:, None]
-    flat = [x.reshape(count * s_max, *x.shape[2:]) for x in (a, c, b, w)]
-    centre, radius = (x.reshape(count, s_max, *x.shape[1:]) for x in geo.bounding_balls(*flat))
-    middle = geo.evaluate(*flat, flat[3].new_full(flat[3].shape, 0.5)).reshape(a.shape)
-    last = (torch.tensor(segments, device=device) - 1)[:, None]
-    end = b.gather(1, last[..., None].expand(count, 1, b.shape[2]))
-    # Probes as the pruned search orders them: segment starts, the last end, middles.
-    probes = torch.cat([a, end, middle], 1)
-    probe_ok = torch.cat([seg_ok, seg_ok[:, :1], seg_ok], 1)
-    index = torch.arange(s_max, device=device).expand(count, s_max)
-    owner = torch.cat([index, last, index], 1)
-    # Rounding in the bounds must never prune the true segment: a relative slack, and an
-    # absolute one for coordinates far from the origin.
-    eps = torch.finfo(a.dtype).eps
-    scale = torch.maximum(torch.where(point_ok[..., None], data.abs(), 0).flatten(1).amax(1),
-                          torch.where(seg_ok[..., None], centre.abs(), 0).flatten(1).amax(1))
-    reach = (radius * (1 + 1e3 * eps) + (1e3 * eps * scale)[:, None])[..., None]
-    curve, point, seg = padded_candidate_pairs(data, point_ok, probes, probe_ok, owner,
-                                               centre - reach, centre + reach, seg_ok)
-    q = data[curve, point]
-    rows = [x[curve, seg] for x in (a, c, b, w)]
-    u = geo.closest_parameter(q, *rows)
-    gap = geo.evaluate(*rows, u) - q
+    probes, probe_ok, owner, lo, hi, seg_ok, point_ok = _search_boxes(a, c, b, w, data, segments, points)
+    curve, point, seg = padded_candidate_pairs(data, point_ok, probes, probe_ok, owner, lo, hi, seg_ok)
+    u, d2 = _pair_distances(data[curve, point], *(x[curve, seg] for x in (a, c, b, w)))
     t = seg.to(a.dtype) + u
-    slot = curve * m_max + point
-    pick = first_minimum(slot, row_dot(gap, gap), count * m_max, seg)
+    pick = first_minimum(curve * m_max + point, d2, count * m_max, seg)
     feet = t[pick].reshape(count, m_max)
     return [feet[k, :points[k]] for k in range(count)]

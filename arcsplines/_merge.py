@@ -327,12 +327,12 @@ def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
     if nb == 0:
         return s
     ell_index = family.primary_offsets()[:nb] + family.q
-    if family.dim == 2:
-        (first, second), (straight_first, straight_second) = _pairs_of_roots(
-            family, s, size, _continuing_targets(family, s), _straight_targets(family, s))
-    else:
-        (first, second), (straight_first, straight_second) = (continuing_lengths(family, s, size),
-                                                              straight_lengths(family, s, size))
+    # Continuations and, in the plane, straight arcs in one root search.
+    planar = family.dim == 2
+    roots = _pairs_of_roots(family, s, size, _continuing_targets(family, s),
+                            *([_straight_targets(family, s)] if planar else []))
+    first, second = roots[0]
+    straight_first, straight_second = roots[1] if planar else straight_lengths(family, s, size)
     bent = segment_sagittas(family, s)
     bent_first, bent_second = bent[1::3][:nb], bent[2::3][:nb]
     nan = torch.full_like(first, float("nan"))

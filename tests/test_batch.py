@@ -12,6 +12,7 @@ import torch
 import arcsplines
 import phsplines
 from evolution.engine import batched, batched_rows, run_batch
+from experiments.bench_scaling import _parameter_difference
 from experiments.toolpath_shapes import slicer_arc_chain
 
 TOL = 0.025
@@ -163,9 +164,7 @@ def _assert_same_fit(one, batch, size):
         assert str(one) == str(batch)
         return
     assert (one.converged, one.reason, one.segment_count) == (batch.converged, batch.reason, batch.segment_count)
-    for x, y in zip(one.curve.parameters(), batch.curve.parameters()):
-        assert x.shape == y.shape
-        assert float((x - y).detach().abs().max()) <= 1e-9 * size
+    assert _parameter_difference(one, batch) <= 1e-9 * size
     assert abs(one.max_error - batch.max_error) <= 1e-9 * size
 
 

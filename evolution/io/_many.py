@@ -4,9 +4,9 @@ loop (:func:`evolution.engine.run_batch`), on the local cores or on any
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
-import functools
 import pickle
 import sys
 import warnings
