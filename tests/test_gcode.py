@@ -215,6 +215,30 @@ def test_read_rejects_unreadable_lines():
     assert (program.paths[0].first_line, program.paths[0].last_line) == (5, 8)
 
 
+def test_plain_moves_read_as_the_general_path_reads_them(monkeypatch):
+    # The reader's shortcut for lines like "G1 X1.5 Y2 E0.3" must give what the general
+    # path gives, errors included, on a real slicer's file and on the odd cases.
+    import re
+    from pathlib import Path
+    from evolution.io import _gcode_read
+    lines = (Path(__file__).parent / "data" / "bee.gcode").read_text().splitlines() + [
+        "G1 X1 X2", "G1 X1.5 Y-.5 E+3.", "G1  X1 Y2 ", "G1 X1 ;c", "g1 x1", "G1 X1*12", "G01 X1",
+        "G1 Z.2 F3000", "G0 X1 Y2", "G3 X1 Y2 I1 J1", "G1 X", "G1 X1 Y2\t", "G1X1", "G1 X1Y2", "G1 X1. Y.5"]
+
+    def parsed():
+        out = []
+        for i, line in enumerate(lines):
+            try:
+                out.append(_gcode_read._parse(i, line))
+            except ValueError as error:
+                out.append(("error", str(error)))
+        return out
+    assert sum(bool(_gcode_read._PLAIN_MOVE.fullmatch(line)) for line in lines) > len(lines) / 2
+    fast = parsed()
+    monkeypatch.setattr(_gcode_read, "_PLAIN_MOVE", re.compile(r"(?!)"))      # never matches
+    assert repr(fast) == repr(parsed())
+
+
 # ----------------------------------------------------------------------------- writing
 
 def _blocks(program: GcodeProgram, lines: list[str]) -> list[tuple[int, int]]:

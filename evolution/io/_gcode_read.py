@@ -151,10 +151,23 @@ def _feature(raw: str) -> str | None:
     return next(g for g in match.groups() if g) if match else None
 
 
+#: The lines a slicer writes most (``G1 X12.3 Y4.56 E7.89``): read without the general
+#: path's comment, checksum and word checks, to the same result.
+_PLAIN_MOVE = re.compile(rf"G([0-3])((?: +[XYZEF]{_NUMBER})+) *")
+_PLAIN_WORD = re.compile(rf"([XYZEF])({_NUMBER})")
+
+
 def _parse(index: int, raw: str):
     """``(g_codes, words, digits)`` of a G or coordinate line (a letter without number,
     as in ``G28 X``, is a word of value NaN, allowed outside moves and G92), the M number
     of an M line, None of anything else (comments, blank lines, T, host commands)."""
+    plain = _PLAIN_MOVE.fullmatch(raw)
+    if plain:
+        pairs = _PLAIN_WORD.findall(plain.group(2))
+        words = {letter: float(number) for letter, number in pairs}
+        if len(words) == len(pairs):                       # else: the general path's error
+            return [float(plain.group(1))], words, \
+                {letter: len(number.split(".", 1)[1]) if "." in number else 0 for letter, number in pairs}
     code = _code(raw)
     if not code:
         return None
