@@ -27,6 +27,11 @@ MINIMAX_STEPS = 20
 #: Step budget of the re-evolution after a biarc is merged into a neighbour
 #: (:func:`~arcsplines._merge.polish_merges`).
 MERGE_STEPS = 30
+#: ... and it stops where its largest error has not fallen by 1 % in this many steps: a
+#: refit that will keep the merge gets there in a few steps, and one that stalls above
+#: the tolerance was spending the rest of its budget there (200 slicer paths: the refits
+#: 5.0 -> 4.3 s, the same pieces).
+MERGE_PATIENCE = 3
 
 #: The settings of the circular-spline paper's method beside its start (``primary_arcs``):
 #: three arcs per refinement round, no coarsening, merging, reweighting, line search or
@@ -258,7 +263,7 @@ def _merge_refit(field, stopping, settings, data, tol, steps):
         merge_field = field.replace(family=family, data=data, frozen=frozen,
                                     regularizers=tuple(field.regularizers) + (rows,))
         evolved = engine.evolve(merge_field, start,
-                                   stopping=dataclasses.replace(stopping, max_steps=MERGE_STEPS),
+                                   stopping=dataclasses.replace(stopping, max_steps=MERGE_STEPS, patience=MERGE_PATIENCE),
                                    max_move=settings.get("max_move"),
                                    line_search=settings.get("line_search", False),
                                    adaptive_damping=settings.get("adaptive_damping", False))
