@@ -48,6 +48,11 @@ def _gap(queries, targets) -> float:
     return float(cKDTree(targets).query(queries)[0].max())
 
 
+#: How far the brute force may lie above the truth: its nearest sample of a side ``1e-4``
+#: apart is up to ``(5e-5)² / 2d`` farther than the side, at a distance ``d`` of 0.002 or more.
+BRUTE_SLACK = 1e-6
+
+
 def both_ways(pieces, points) -> tuple[float, float]:
     drawn = np.concatenate([_dense_piece(p) for p in pieces])
     line = _dense_polyline(np.asarray(points, float))
@@ -98,7 +103,7 @@ def test_real_paths_are_held_both_ways(name):
         np.testing.assert_array_equal(p["end"], pts[p["last"]])
     # The library's own bound is an upper bound of the brute-force distances.
     bound = deviation_both_ways(pieces, pts, TOL)
-    assert bound[0] >= there - 1e-9 and bound[1] >= back - 1e-9
+    assert bound[0] >= there - BRUTE_SLACK and bound[1] >= back - BRUTE_SLACK
 
 
 @pytest.mark.parametrize("shift", [0.5, 0.8, 0.95, 1.1])
@@ -115,8 +120,36 @@ def test_the_both_ways_bound_is_tight_where_it_is_refined(shift):
         moved.append(q)
     there, back = both_ways(moved, pts)
     bound = deviation_both_ways(moved, pts, TOL)
-    assert bound[0] >= there - 1e-9 and bound[1] >= back - 1e-9
+    assert bound[0] >= there - BRUTE_SLACK and bound[1] >= back - BRUTE_SLACK
     assert bound[0] <= there + TOL / 16 and bound[1] <= back + TOL / 16
+
+
+@pytest.mark.parametrize("name, shift", [("small_feature_lobe.csv", 0.9), ("gap_fill_a.csv", 2.4),
+                                         ("many_corners.csv", 0.0), ("zigzag_hairpins.csv", 1.3)])
+def test_the_both_ways_bound_holds_on_moved_welds(name, shift):
+    # A real path's weld moved shift x tol in a random direction: the bound is never below
+    # the brute-force distances, within tol / 4 of them where it holds the tolerance and
+    # tol / 32 where it passes it, and beyond 2 tol where a side strays that far.
+    pts = _csv(name)[:, :2]
+    angle = np.random.default_rng(len(name)).uniform(0, 2 * math.pi)
+    offset = shift * TOL * np.array([math.cos(angle), math.sin(angle)])
+    moved = []
+    for p in weld_polyline(pts, TOL):
+        q = dict(p, start=p["start"] + offset, end=p["end"] + offset)
+        if p["kind"] == "arc":
+            q["centre"] = p["centre"] + offset
+        moved.append(q)
+    truth = both_ways(moved, pts)
+    bound = deviation_both_ways(moved, pts, TOL)
+    for b, t in zip(bound, truth):
+        if t > 2 * TOL + 1e-4:
+            assert b > 2 * TOL                     # inf, or a bound beyond 2 tol
+            continue
+        assert b >= t - BRUTE_SLACK
+        if math.isfinite(b):
+            assert b <= t + (TOL / 4 if b <= TOL else TOL / 32) + 1e-4   # the brute force: 1e-4 apart
+        else:
+            assert t > 2 * TOL - 1e-4
 
 
 def test_zigzag_hairpins_are_corners_between_lines():
@@ -207,8 +240,10 @@ def test_the_fewest_pieces_match_an_exhaustive_search():
 def _fewest_over_every_run(pts, tol):
     """Reference for the galloping search: every run i..j tested (the batched test of
     one start and all its ends, then its piece measured both ways against its stretch by
-    ``deviation_both_ways``), then the dynamic program over all that fit."""
-    from evolution.fitting._weld import _ON_MOVES, _piece, _runs_from
+    the welder's own check, ``_own_deviations``, alone), then the dynamic program over
+    all that fit.  (The search is what is tested here; that what the check accepts
+    holds the tolerance is tested against the brute force above.)"""
+    from evolution.fitting._weld import _ON_MOVES, _own_deviations, _piece, _runs_from
     m = len(pts)
     fractions = np.array((0.0,) + _ON_MOVES)
     dense = (pts[:-1, None] + fractions[None, :, None] * (pts[1:] - pts[:-1])[:, None]).reshape(-1, 2)[1:]
@@ -221,7 +256,7 @@ def _fewest_over_every_run(pts, tol):
                                                   tol, math.inf, None))
         for j, fits, lam_j, side_j in zip(ends, ok, lam, side):
             piece = _piece(pts[i], pts[j], float(lam_j), float(side_j), i, j)
-            if j == i + 1 or (fits and max(deviation_both_ways([piece], pts[i:j + 1], tol)) <= tol):
+            if j == i + 1 or (fits and _own_deviations([piece], pts, [i], [j], tol)[0] <= tol):
                 best[j] = min(best[j], best[i] + 1)
     return best[-1]
 
@@ -861,11 +896,11 @@ def test_a_single_move_that_goes_on_into_a_path_is_bent_to_meet_it():
 
 
 def test_a_line_between_vertices_keeps_the_whole_tolerance():
-    # A path of the shared Anisoprint print (see tests/data/README.md) that one line holds
-    # 0.0244 mm off: within tol, but not within tol less the printed digits' rounding,
-    # which an arc's rounded centre needs.  Its ends are vertices, printed as read.
-    pts = np.array([[128.79, 99.756], [128.965, 99.641], [129.231, 99.449], [129.35, 99.359],
-                    [129.539, 99.204], [129.709, 99.055]])
+    # An S of three moves that one line holds 0.0247 mm off: within tol, but not within
+    # tol less the printed digits' rounding, which an arc's rounded centre needs (and no
+    # arc holds an S).  Its ends are vertices, printed as read.  (The path of the shared
+    # Anisoprint print this test had, measured exactly, is 0.0240 mm off: within both.)
+    pts = np.array([[128.79, 99.756], [129.123, 99.533], [129.411, 99.251], [129.744, 99.028]])
     inner = TOL - math.sqrt(2) * 0.5e-3
     assert len(weld_polyline(pts, inner)) == 2
     (line,) = weld_polyline(pts, inner, line_tol=TOL)

@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from ._weld import _cross
+
 __all__ = ["corner_between", "fillet_between"]
 
 #: Fillet radii searched, as factors of the span between the two long runs' ends.
@@ -38,10 +40,6 @@ _CHECKED = 8
 
 def _perp(v: np.ndarray) -> np.ndarray:
     return np.stack([-v[..., 1], v[..., 0]], -1)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

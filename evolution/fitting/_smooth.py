@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ._runs import CORNER_ANGLE
-from ._weld import _edge_samples, deviation_both_ways, limit_broken
+from ._weld import _cross, _edge_samples, deviation_both_ways, limit_broken
 
 __all__ = ["G1_JUMP", "joint_turns", "smooth_joints"]
 
@@ -72,10 +72,6 @@ def joint_turns(pieces: list[dict]) -> np.ndarray:
     for k, (a, b) in enumerate(zip(pieces[:-1], pieces[1:])):
         out[k] = math.acos(float(np.clip(_tangents(a)[1] @ _tangents(b)[0], -1.0, 1.0)))
     return out
-
-
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
 def _chain(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):

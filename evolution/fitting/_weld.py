@@ -606,81 +606,165 @@ def _np(value) -> np.ndarray:
 
 def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[float, float]:
     """How far planar pieces and the polyline through ``vertices (M, 2)`` lie from each
-    other, both ways, as upper bounds: ``(polyline to pieces, pieces to polyline)``; ``inf``
-    where a side strays more than twice ``tol``.
+    other, both ways, as upper bounds: ``(polyline to pieces, pieces to polyline)``; where
+    a side strays more than twice ``tol``, only that is measured (``inf``, or a bound
+    beyond ``2 tol``).
 
-    Both sides are sampled at most ``step = tol / 4`` apart, and each side's samples are
-    measured against the other's (a k-d tree): a sample's distance bounds that of every
-    point within ``step / 2`` of it, the nearest sample of the other side is at most
-    ``step / 2`` farther than the side itself, and an arc's chords lie at most their
-    sagitta inside it, so the bound adds ``step`` and the sagitta.  Where that bound
-    passes ``tol``, the part of the side within ``step / 2`` of the sample is sampled
-    again ``tol / 32`` apart and each point measured exactly against the pieces (or
-    moves) of the other side that can hold its nearest point (those with a sample
-    within the sample's distance and ``2 step``): a bound within ``tol / 64`` of the
-    truth there.
+    Each side is measured by branch and bound over parts of its elements (moves, pieces;
+    :func:`_farthest`), from whole elements down: the middle of a part is measured
+    exactly against the elements of the other side that can hold its nearest point (those
+    with a sample, ``4 tol`` apart, within ``2 tol`` and half a sample step), and the part
+    is bounded by the larger of its distances from that nearest element where a closed
+    form gives it (:func:`_part_bounds`: a move from a line or from an arc its points face,
+    an arc from a move its points project onto), else by the middle's distance plus half
+    the part's length (a point's distance from the other side changes no faster than the
+    point moves).  Parts whose bound passes ``tol``, or the largest distance found by more
+    than ``tol / 4``, are halved, down to ``tol / 32`` long, until one is known to pass
+    ``tol``; from then on, those whose bound passes the largest distance found by more
+    than ``tol / 32``.  So the bound holds the tolerance where the truth does (but for
+    the last ``tol / 64``) and is within ``tol / 4`` of it there, and within ``tol / 32``
+    of the truth where it passes the tolerance.
     """
     verts = _np(vertices)
     if len(verts) < 2:
         chain, sagitta = sample_pieces(pieces, tol / 32)
         return float(np.hypot(*(chain - verts[0]).T).max()) + sagitta + tol / 32, 0.0
-    step, fine = tol / 4, tol / 32
     arrays = _piece_arrays(pieces)
-    chain, sagitta, on_piece, along = _sampled(arrays, step)
+    moves = _line_arrays(verts[:-1], verts[1:])
+    step = 4 * tol
+    chain, _, on_piece, _ = _sampled(arrays, step)
     line, on_edge = _edge_samples(verts, step, edges=True)
-    # Beyond twice the tolerance only "too far" matters (inf), and a k-d tree's search for
-    # a far point's nearest neighbour along a thin curve is slow.
-    reach = 2 * tol + step
-    chain_tree, line_tree = cKDTree(chain), cKDTree(line)
-    d_line = chain_tree.query(line, distance_upper_bound=reach)[0]
-    d_chain = line_tree.query(chain, distance_upper_bound=reach)[0]
-    to_pieces, to_line = d_line + step + sagitta, d_chain + step
-    bounds = [float(to_pieces.max()), float(to_line.max())]
-    if not np.isfinite(max(bounds)):
-        return bounds[0], bounds[1]
-    a, b = verts[:-1], verts[1:]
-    edge_length = np.hypot(*(b - a).T)
-    if bounds[0] > tol:
-        # The moves near each sample that passes: points tol / 32 apart along its move.
-        flagged = np.flatnonzero(to_pieces > tol)
-        k = on_edge[flagged]
-        offset = np.arange(-math.ceil(step / 2 / fine), math.ceil(step / 2 / fine) + 1) * fine
-        direction = (b[k] - a[k]) / np.maximum(edge_length[k], 1e-300)[:, None]
-        position = ((line[flagged] - a[k]) * direction).sum(1)
-        s = np.clip(position[:, None] + offset[None], 0.0, edge_length[k][:, None])
-        points = a[k][:, None] + s[..., None] * direction[:, None]                    # (F, O, 2)
-        exact = _nearest_of(points, line[flagged], d_line[flagged] + 2 * step, chain_tree, on_piece,
-                            lambda q, p: _to_pieces(q, arrays, p))
-        bounds[0] = max(float(to_pieces[to_pieces <= tol].max(initial=0.0)), float(exact.max()) + fine / 2)
-    if bounds[1] > tol:
-        flagged = np.flatnonzero(to_line > tol)
-        p = on_piece[flagged]
-        span = step / 2 / np.maximum(arrays["length"][p], 1e-300)
-        offset = np.linspace(-1.0, 1.0, 2 * math.ceil(step / 2 / fine) + 1)
-        u = np.clip(along[flagged][:, None] + span[:, None] * offset[None], 0.0, 1.0)
-        points = _points_at(arrays, np.repeat(p, u.shape[1]), u.reshape(-1)).reshape(u.shape + (2,))
-        exact = _nearest_of(points, chain[flagged], d_chain[flagged] + 2 * step, line_tree, on_edge,
-                            lambda q, e: _to_segments(q, a[e], b[e]))
-        bounds[1] = max(float(to_line[to_line <= tol].max(initial=0.0)), float(exact.max()) + fine / 2)
-    return bounds[0], bounds[1]
+    return (_farthest(moves, arrays, cKDTree(chain), on_piece, step, tol),
+            _farthest(arrays, moves, cKDTree(line), on_edge, step, tol))
 
 
-def _nearest_of(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, tree, owner: np.ndarray,
-                distance: Callable) -> np.ndarray:
-    """The distance ``(F, O)`` of each point ``points (F, O, 2)`` to the nearest of the
-    elements (pieces, moves) that own a sample of ``tree`` within ``radius (F,)`` of its
-    group's ``centres (F, 2)``; ``distance(points (N, 2), elements (N,)) -> (N,)``."""
-    groups, elements = [], []
-    for f, found in enumerate(tree.query_ball_point(centres, radius)):
-        candidates = np.unique(owner[found])
-        groups.append(np.full(len(candidates), f))
-        elements.append(candidates)
-    group, element = np.concatenate(groups), np.concatenate(elements)
-    count = points.shape[1]
-    d = distance(points[group].reshape(-1, 2), np.repeat(element, count)).reshape(-1, count)
-    out = np.full(points.shape[:2], np.inf)
-    np.minimum.at(out, group, d)
+def _line_arrays(a: np.ndarray, b: np.ndarray) -> dict:
+    """The lines from ``a`` to ``b`` ``(n, 2)`` as :func:`_piece_arrays` gives pieces."""
+    n = len(a)
+    return dict(start=a, end=b, centre=np.zeros((n, 2)), radius=np.zeros(n), sweep=np.zeros(n),
+                sense=np.ones(n), arc=np.zeros(n, bool), length=np.hypot(*(b - a).T), angle=np.zeros(n))
+
+
+def _farthest(side: dict, other: dict, tree, owner: np.ndarray, step: float, tol: float) -> float:
+    """An upper bound of the largest distance of the elements ``side`` (:func:`_piece_arrays`)
+    from the elements ``other``, or ``inf`` where a part's middle lies beyond ``2 tol``
+    of them; ``tree``: samples of
+    ``other``, at most ``step`` apart along each, of the elements ``owner``."""
+    element = np.arange(len(side["length"]))
+    lo, hi = np.zeros(len(element)), np.ones(len(element))
+    # The nearest point of every element within 2 tol has a sample within step / 2 of it.
+    reach = 2.0 * tol + 0.5 * step
+    found = bound = 0.0
+    while len(element):
+        middle = 0.5 * (lo + hi)
+        gap, nearest = _nearest_element(_points_at(side, element, middle), tree, owner, other, reach)
+        if not gap.max() <= 2.0 * tol:
+            return math.inf
+        found = max(found, float(gap.max()))
+        half = 0.5 * (hi - lo) * side["length"][element]
+        upper = np.minimum(gap + half, _part_bounds(side, element, lo, hi, other, nearest))
+        # Within tol a part's bound must stay there and near the largest distance found;
+        # past it, the side misses, and only the bound's tightness is left.
+        loose = (upper > tol) | (upper > found + tol / 4) if found <= tol else upper > found + tol / 32
+        split = loose & (half > tol / 64)
+        bound = max(bound, float(upper[~split].max(initial=0.0)))
+        element, lo, hi, middle = element[split], lo[split], hi[split], middle[split]
+        element, lo, hi = element.repeat(2), np.stack([lo, middle], 1).ravel(), np.stack([middle, hi], 1).ravel()
+    return bound
+
+
+def _nearest_element(points: np.ndarray, tree, owner: np.ndarray, other: dict, reach: float):
+    """The distance ``(N,)`` of each point ``(N, 2)`` from the nearest of the elements
+    ``other`` that own a sample of ``tree`` within ``reach`` of it (``inf`` where none
+    does), and which element that is ``(N,)``."""
+    pairs = cKDTree(points).sparse_distance_matrix(tree, reach, output_type="ndarray")
+    out, which = np.full(len(points), np.inf), np.zeros(len(points), np.int64)
+    if not len(pairs):
+        return out, which
+    elements = int(owner.max()) + 1
+    key = np.unique(pairs["i"] * elements + owner[pairs["j"]])
+    point, element = key // elements, key % elements
+    distance = _to_pieces(points[point], other, element)
+    order = np.lexsort((distance, point))
+    first = order[np.unique(point[order], return_index=True)[1]]
+    out[point[first]], which[point[first]] = distance[first], element[first]
+    return out, which
+
+
+#: Angles (radians) by which a point may lie outside an arc's sweep and still face it
+#: (its ends, rounded); :func:`_part_bounds` adds what that may cost.
+_FACING = 1e-12
+
+
+def _part_bounds(side: dict, element: np.ndarray, lo: np.ndarray, hi: np.ndarray, other: dict,
+                 target: np.ndarray) -> np.ndarray:
+    """The largest distance ``(N,)`` of the parts ``lo..hi`` (fractions of length) of the
+    elements ``element`` of ``side`` from the elements ``target`` of ``other``, where a
+    closed form gives it, else ``inf``:
+
+    - a line from a line: its farther end (the distance from a segment is convex);
+    - a line from an arc whose sweep it faces (every point's angle about the centre within
+      it, so its distance is that from the circle, ``| |p − c| − r |``): the larger of
+      the ends' and of ``r`` less the centre's distance from the line;
+    - an arc from a line onto which all its points project (its distance is then the
+      distance from the line through it, a sinusoid in the arc's angle): the larger of the
+      ends' and the sinusoid's extremes within the part.
+    """
+    p0, p1 = _points_at(side, element, lo), _points_at(side, element, hi)
+    out = np.full(len(element), np.inf)
+    line_part, arc_target = ~side["arc"][element], other["arc"][target]
+    a, b = other["start"][target], other["end"][target]
+    # A line from a line.
+    both = line_part & ~arc_target
+    out[both] = np.maximum(_to_segments(p0[both], a[both], b[both]), _to_segments(p1[both], a[both], b[both]))
+    # A line from an arc it faces.
+    k = np.flatnonzero(line_part & arc_target)
+    if len(k):
+        t = target[k]
+        c, r, sense = other["centre"][t], other["radius"][t], other["sense"][t]
+        rel0, rel1 = p0[k] - c, p1[k] - c
+        d = rel1 - rel0
+        u = np.clip(-(rel0 * d).sum(1) / np.maximum((d * d).sum(1), 1e-300), 0.0, 1.0)
+        closest = np.hypot(*(rel0 + u[:, None] * d).T)
+        value = np.maximum(np.maximum(np.abs(np.hypot(*rel0.T) - r), np.abs(np.hypot(*rel1.T) - r)), r - closest)
+        start = np.mod(sense * (np.arctan2(rel0[:, 1], rel0[:, 0]) - other["angle"][t]), 2 * math.pi)
+        start = np.where(start > 2 * math.pi - _FACING, start - 2 * math.pi, start)
+        turn = sense * np.arctan2(_cross(rel0, rel1), (rel0 * rel1).sum(1))
+        sweep = other["sweep"][t]
+        faces = ((start >= -_FACING) & (start <= sweep + _FACING) & (start + turn >= -_FACING)
+                 & (start + turn <= sweep + _FACING) & (closest > 0))
+        out[k] = np.where(faces, value + r * 2 * _FACING, np.inf)
+    # An arc from a line it projects onto.
+    k = np.flatnonzero(~line_part & ~arc_target)
+    if len(k):
+        e = element[k]
+        c, r, sense = side["centre"][e], side["radius"][e], side["sense"][e]
+        phi0 = side["angle"][e] + sense * side["sweep"][e] * lo[k]
+        span = side["sweep"][e] * (hi[k] - lo[k])
+        ab = b[k] - a[k]
+        length = np.hypot(*ab.T)
+        ex = ab / np.maximum(length, 1e-300)[:, None]
+        nx = np.stack([-ex[:, 1], ex[:, 0]], 1)
+        rel = c - a[k]
+
+        def extremes(direction):
+            # The range of (q − a)·direction over the part, q = c + r (cos φ, sin φ).
+            base = (rel * direction).sum(1)
+            alpha = np.arctan2(direction[:, 1], direction[:, 0])
+            ends = np.stack([base + r * np.cos(phi0 - alpha), base + r * np.cos(phi0 + sense * span - alpha)])
+            top = np.where(np.mod(sense * (alpha - phi0), 2 * math.pi) <= span, base + r, ends.max(0))
+            bottom = np.where(np.mod(sense * (alpha + math.pi - phi0), 2 * math.pi) <= span, base - r, ends.min(0))
+            return bottom, top
+        along_lo, along_hi = extremes(ex)
+        off_lo, off_hi = extremes(nx)
+        onto = (along_lo >= 0) & (along_hi <= length)
+        out[k] = np.where(onto, np.maximum(np.abs(off_lo), np.abs(off_hi)), np.inf)
     return out
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The cross products ``(...)`` of planar vectors ``(..., 2)``."""
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
 def _to_pieces(points: np.ndarray, arrays: dict, piece: np.ndarray) -> np.ndarray:
