@@ -618,10 +618,10 @@ def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[f
     form gives it (:func:`_part_bounds`: a move from a line or from an arc its points face,
     an arc from a move its points project onto), else by the middle's distance plus half
     the part's length (a point's distance from the other side changes no faster than the
-    point moves).  Parts whose bound passes ``tol``, or the largest distance found by more
-    than ``tol / 4``, are halved, down to ``tol / 32`` long, until one is known to pass
-    ``tol``; from then on, those whose bound passes the largest distance found by more
-    than ``tol / 32``.  So the bound holds the tolerance where the truth does (but for
+    point moves).  Parts longer than ``tol / 32`` are cut into :data:`_PIECES_PER_SPLIT`
+    where their bound passes ``tol`` or the largest distance found by more than
+    ``tol / 4``, until one is known to pass ``tol``; from then on, where it passes the
+    largest distance found by more than ``tol / 32``.  So the bound holds the tolerance where the truth does (but for
     the last ``tol / 64``) and is within ``tol / 4`` of it there, and within ``tol / 32``
     of the truth where it passes the tolerance.
     """
@@ -668,8 +668,10 @@ def _farthest(side: dict, other: dict, tree, owner: np.ndarray, step: float, tol
         loose = (upper > tol) | (upper > found + tol / 4) if found <= tol else upper > found + tol / 32
         split = loose & (half > tol / 64)
         bound = max(bound, float(upper[~split].max(initial=0.0)))
-        element, lo, hi, middle = element[split], lo[split], hi[split], middle[split]
-        element, lo, hi = element.repeat(2), np.stack([lo, middle], 1).ravel(), np.stack([middle, hi], 1).ravel()
+        # Each part that is split is cut in _PIECES_PER_SPLIT: a few levels reach a vertex.
+        element, lo, hi = element[split], lo[split], hi[split]
+        cuts = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, _PIECES_PER_SPLIT + 1)[None]
+        element, lo, hi = element.repeat(_PIECES_PER_SPLIT), cuts[:, :-1].ravel(), cuts[:, 1:].ravel()
     return bound
 
 
@@ -690,6 +692,11 @@ def _nearest_element(points: np.ndarray, tree, owner: np.ndarray, other: dict, r
     out[point[first]], which[point[first]] = distance[first], element[first]
     return out, which
 
+
+#: How many parts a part of the both-ways check is cut into where its bound is loose
+#: (8, not 2: a few levels reach a vertex, and a level's fixed cost is most of its
+#: cost; the first ten layers of the brace print's welds, checks 3.3 -> 2.0 s).
+_PIECES_PER_SPLIT = 8
 
 #: Angles (radians) by which a point may lie outside an arc's sweep and still face it
 #: (its ends, rounded); :func:`_part_bounds` adds what that may cost.
