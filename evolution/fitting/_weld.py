@@ -621,9 +621,9 @@ def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[f
     point moves).  Parts longer than ``tol / 32`` are cut into :data:`_PIECES_PER_SPLIT`
     where their bound passes ``tol`` or the largest distance found by more than
     ``tol / 4``, until one is known to pass ``tol``; from then on, where it passes the
-    largest distance found by more than ``tol / 32``.  So the bound holds the tolerance where the truth does (but for
-    the last ``tol / 64``) and is within ``tol / 4`` of it there, and within ``tol / 32``
-    of the truth where it passes the tolerance.
+    largest distance found by more than ``tol / 32``.  So the bound holds the tolerance
+    where the truth does (but for the last ``tol / 64``) and is within ``tol / 4`` of it
+    there, and within ``tol / 32`` of the truth where it passes the tolerance.
     """
     verts = _np(vertices)
     if len(verts) < 2:
@@ -648,8 +648,8 @@ def _line_arrays(a: np.ndarray, b: np.ndarray) -> dict:
 def _farthest(side: dict, other: dict, tree, owner: np.ndarray, step: float, tol: float) -> float:
     """An upper bound of the largest distance of the elements ``side`` (:func:`_piece_arrays`)
     from the elements ``other``, or ``inf`` where a part's middle lies beyond ``2 tol``
-    of them; ``tree``: samples of
-    ``other``, at most ``step`` apart along each, of the elements ``owner``."""
+    of them; ``tree``: samples of ``other``, at most ``step`` apart along each, of the
+    elements ``owner``."""
     element = np.arange(len(side["length"]))
     lo, hi = np.zeros(len(element)), np.ones(len(element))
     # The nearest point of every element within 2 tol has a sample within step / 2 of it.
@@ -764,7 +764,7 @@ def _part_bounds(side: dict, element: np.ndarray, lo: np.ndarray, hi: np.ndarray
             return bottom, top
         along_lo, along_hi = extremes(ex)
         off_lo, off_hi = extremes(nx)
-        onto = (along_lo >= 0) & (along_hi <= length)
+        onto = (along_lo >= 0) & (along_hi <= length) & (length > 0)
         out[k] = np.where(onto, np.maximum(np.abs(off_lo), np.abs(off_hi)), np.inf)
     return out
 
