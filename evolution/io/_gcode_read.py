@@ -154,7 +154,11 @@ def _feature(raw: str) -> str | None:
 #: The lines a slicer writes most (``G1 X12.3 Y4.56 E7.89``): read without the general
 #: path's comment, checksum and word checks, to the same result.
 _PLAIN_MOVE = re.compile(rf"G([0-3])((?: +[XYZEF]{_NUMBER})+) *")
-_PLAIN_WORD = re.compile(rf"([XYZEF])({_NUMBER})")
+
+
+def _decimals(number: str) -> int:
+    """How many decimals a word's printed number has."""
+    return len(number.split(".", 1)[1]) if "." in number else 0
 
 
 def _parse(index: int, raw: str):
@@ -163,11 +167,10 @@ def _parse(index: int, raw: str):
     of an M line, None of anything else (comments, blank lines, T, host commands)."""
     plain = _PLAIN_MOVE.fullmatch(raw)
     if plain:
-        pairs = _PLAIN_WORD.findall(plain.group(2))
+        pairs = _WORD.findall(plain.group(2))
         words = {letter: float(number) for letter, number in pairs}
         if len(words) == len(pairs):                       # else: the general path's error
-            return [float(plain.group(1))], words, \
-                {letter: len(number.split(".", 1)[1]) if "." in number else 0 for letter, number in pairs}
+            return [float(plain.group(1))], words, {letter: _decimals(number) for letter, number in pairs}
     code = _code(raw)
     if not code:
         return None
@@ -187,7 +190,7 @@ def _parse(index: int, raw: str):
             raise ValueError(f"line {index + 1}: cannot read {raw.strip()!r}")
         else:
             words[letter] = float(number) if number else math.nan
-            digits[letter] = len(number.split(".", 1)[1]) if "." in number else 0
+            digits[letter] = _decimals(number)
     flags = [a for a, v in words.items() if math.isnan(v)]
     if flags and (not g_codes or any(g in (0, 1, 2, 3, 5, 92) for g in g_codes)):
         raise ValueError(f"line {index + 1}: cannot read {raw.strip()!r} ({flags[0]} without a number)")
