@@ -280,6 +280,47 @@ def test_the_galloping_run_search_finds_the_fewest_runs(name):
     assert len(pieces) <= _fewest_over_every_run(pts, TOL)
 
 
+def test_polylines_welded_together_are_welded_as_each_alone():
+    # One run search and one check for many polylines: each polyline's pieces are those
+    # of its weld alone (short and long, closed, repeated vertices, corners, semicircles).
+    phi = np.linspace(0, 2 * np.pi, 41)
+    loop = np.stack([4 * np.cos(phi), 3 * np.sin(phi)], 1)
+    repeated = np.repeat(_csv("small_feature_lobe.csv")[:, :2], [1, 2] * 5 + [1] * (len(_csv("small_feature_lobe.csv")) - 10), axis=0)
+    polylines = [_csv("many_corners.csv")[:, :2], np.array([[0.0, 0.0], [1.0, 0.0]]), loop, repeated,
+                 _csv("zigzag_hairpins.csv"), loop[:5] + 10.0]
+    for options in ({}, dict(max_radius=3.5, line_tol=2 * TOL), dict(both_ways=False)):
+        together = evolution.fitting.weld_polylines(polylines, TOL, **options)
+        assert len(together) == len(polylines)
+        for pts, welded in zip(polylines, together):
+            alone = weld_polyline(pts, TOL, **options)
+            assert [(p["kind"], p["first"], p["last"]) for p in welded] == \
+                [(p["kind"], p["first"], p["last"]) for p in alone]
+            for p, q in zip(welded, alone):
+                for key in ("start", "end", "centre", "radius", "sweep", "deviation"):
+                    if key in q:
+                        assert np.allclose(p[key], q[key], rtol=1e-9, atol=1e-12), key
+    with pytest.raises(ValueError, match="no length"):
+        evolution.fitting.weld_polylines([loop, np.zeros((3, 2))], TOL)
+
+
+def test_the_bounding_box_of_pieces_is_that_of_their_dense_samples():
+    from evolution.io._weld import _bounding_box
+
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        centre, radius, angle = rng.normal(size=2), rng.uniform(0.1, 3.0), rng.uniform(-4.0, 4.0)
+        sweep, sense = rng.uniform(0.01, 6.2), rng.choice([-1.0, 1.0])
+        start = centre + radius * np.array([math.cos(angle), math.sin(angle)])
+        end = centre + radius * np.array([math.cos(angle + sense * sweep), math.sin(angle + sense * sweep)])
+        pieces = [dict(kind="arc", start=start, end=end, centre=centre, radius=radius, normal=np.array(sense),
+                       sweep=sweep), dict(kind="line", start=end, end=end + rng.normal(size=2))]
+        dense = np.concatenate([_dense_piece(p, 1e-3) for p in pieces])
+        low, high = _bounding_box(pieces)
+        # Dense samples 1e-3 apart lie inside, and reach the box within their sagitta.
+        assert (dense.min(0) >= low - 1e-12).all() and (dense.max(0) <= high + 1e-12).all()
+        assert np.abs(dense.min(0) - low).max() <= 1e-6 and np.abs(dense.max(0) - high).max() <= 1e-6
+
+
 def test_radius_and_firmware_limits():
     phi = np.linspace(0, 0.02, 12)
     big = np.stack([2000 * np.sin(phi), 2000 * (1 - np.cos(phi))], 1)      # radius 2 m, 40 mm

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ._runs import CORNER_ANGLE
-from ._weld import _cross, _edge_samples, deviation_both_ways, limit_broken
+from ._weld import _cross, _edge_samples, _piece_arrays, deviation_both_ways, limit_broken
 
 __all__ = ["G1_JUMP", "joint_turns", "smooth_joints"]
 
@@ -51,27 +51,29 @@ _SEAM = 20.0
 _EVALUATIONS = 30
 
 
-def _tangents(piece: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Unit tangents ``(2,)`` at a planar piece's start and end."""
-    start, end = np.asarray(piece["start"], float), np.asarray(piece["end"], float)
-    if piece["kind"] == "line":
-        d = (end - start) / np.hypot(*(end - start))
-        return d, d
-    centre = np.asarray(piece["centre"], float)
-    sense = 1.0 if float(np.asarray(piece["normal"]).reshape(-1)[0]) > 0 else -1.0
+def _end_tangents(pieces: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """Unit tangents ``(n, 2)`` at the starts and at the ends of planar pieces."""
+    arrays = _piece_arrays(pieces)
+    start, end, centre, sense = arrays["start"], arrays["end"], arrays["centre"], arrays["sense"][:, None]
+    chord = end - start
+    arc = arrays["arc"][:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        line = chord / np.hypot(chord[:, 0], chord[:, 1])[:, None]
 
-    def at(point):
-        r = (point - centre) / np.hypot(*(point - centre))
-        return sense * np.array([-r[1], r[0]])
-    return at(start), at(end)
+        def at(point):
+            r = point - centre
+            r = r / np.hypot(r[:, 0], r[:, 1])[:, None]
+            return sense * np.stack([-r[:, 1], r[:, 0]], 1)
+        return np.where(arc, at(start), line), np.where(arc, at(end), line)
 
 
 def joint_turns(pieces: list[dict]) -> np.ndarray:
     """The tangent jump (radians) at each of the ``len(pieces) − 1`` joints of a chain."""
-    out = np.empty(max(len(pieces) - 1, 0))
-    for k, (a, b) in enumerate(zip(pieces[:-1], pieces[1:])):
-        out[k] = math.acos(float(np.clip(_tangents(a)[1] @ _tangents(b)[0], -1.0, 1.0)))
-    return out
+    if len(pieces) < 2:
+        return np.empty(0)
+    first, last = _end_tangents(pieces)
+    dot = last[:-1, 0] * first[1:, 0] + last[:-1, 1] * first[1:, 1]
+    return np.arccos(np.clip(dot, -1.0, 1.0))
 
 
 def _chain(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
@@ -115,24 +117,40 @@ def _chain_derivatives(x: np.ndarray, start: np.ndarray, end: np.ndarray, count:
 
 
 def _distances(joints, tangents, curvatures, points, owner, derivatives=None):
-    """Signed distance ``(P,)`` of each point from the circle of the piece that holds it;
-    with the chain's ``derivatives`` (of :func:`_chain_derivatives`), also their
-    Jacobian ``(P, m)``."""
+    """Signed distance ``(P,)`` of each point from the circle of the piece ``owner (P,)``
+    that holds it; with the chain's ``derivatives`` (of :func:`_chain_derivatives`), also
+    their Jacobian ``(P, m)``."""
     q = points - joints[owner]
     t, kappa = tangents[owner], curvatures[owner]
-    f = 0.5 * kappa * (q * q).sum(1) - (q[:, 0] * -t[:, 1] + q[:, 1] * t[:, 0])
+    qq = q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]
+    f = 0.5 * kappa * qq - (q[:, 0] * -t[:, 1] + q[:, 1] * t[:, 0])
     h = np.sqrt(np.maximum(1.0 + 2.0 * kappa * f, 0.0))
     d = 2.0 * f / (1.0 + h)
     if derivatives is None:
         return d
+    if len(owner) > 1 and (owner[1:] < owner[:-1]).any():
+        # Each piece's points one block of rows (they are, in order along a chain).
+        order = np.argsort(owner, kind="stable")
+        _, jacobian = _distances(joints, tangents, curvatures, points[order], owner[order], derivatives)
+        out = np.empty_like(jacobian)
+        out[order] = jacobian
+        return d, out
     d_joints, d_tangents, d_curvatures = derivatives
-    dq = -d_joints[owner]                                    # (P, 2, m)
-    dt, dk = d_tangents[owner], d_curvatures[owner]
-    df = (0.5 * dk * (q * q).sum(1)[:, None] + kappa[:, None] * np.einsum("pi,pim->pm", q, dq)
-          + dq[:, 0] * t[:, 1, None] - dq[:, 1] * t[:, 0, None]
-          + q[:, 0, None] * dt[:, 1] - q[:, 1, None] * dt[:, 0])
-    dh = (dk * f[:, None] + kappa[:, None] * df) / np.maximum(h, 1e-300)[:, None]
-    return d, 2.0 * df / (1.0 + h)[:, None] - (2.0 * f / (1.0 + h) ** 2)[:, None] * dh
+    # With h = √(1 + 2κf): dd = A df + B dκ, and df from the partial derivatives of f in
+    # the point's q = p − J, the piece's tangent t and its curvature κ: a row of five
+    # coefficients a point, times the piece's five rows of derivatives of (−J, t, κ).
+    safe = np.maximum(h, 1e-300)
+    A = 2.0 / (1.0 + h) - 2.0 * f / (1.0 + h) ** 2 * kappa / safe
+    B = -2.0 * f / (1.0 + h) ** 2 * f / safe
+    coefficients = np.stack([A * (kappa * q[:, 0] + t[:, 1]), A * (kappa * q[:, 1] - t[:, 0]),
+                             -A * q[:, 1], A * q[:, 0], 0.5 * A * qq + B], 1)          # (P, 5)
+    count = len(curvatures)
+    per_piece = np.concatenate([-d_joints[:count], d_tangents, d_curvatures[:, None]], 1)   # (n, 5, m)
+    rows = np.searchsorted(owner, np.arange(count + 1))
+    jacobian = np.empty((len(points), per_piece.shape[2]))
+    for k in range(count):
+        jacobian[rows[k]:rows[k + 1]] = coefficients[rows[k]:rows[k + 1]] @ per_piece[k]
+    return d, jacobian
 
 
 def _pieces(joints, tangents, curvatures, firsts, lasts) -> list[dict]:
@@ -181,7 +199,7 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
     # Each sample belongs to the piece whose vertex range holds its move.
     owner = np.minimum(np.searchsorted(np.asarray(lasts), move + firsts[0], side="right"), count - 1)
     start, end = verts[0], verts[-1]
-    t0 = _tangents(pieces[0])[0]
+    t0 = _end_tangents(pieces[:1])[0][0]
     x = np.concatenate([[math.atan2(t0[1], t0[0])],
                         np.asarray([p["end"] for p in pieces[:-1]], float).reshape(-1)])
     scale = np.concatenate([[1.0], np.full(2 * (count - 1), tol)])

@@ -50,7 +50,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-__all__ = ["deviation_both_ways", "limit_broken", "sample_pieces", "weld_polyline"]
+__all__ = ["deviation_both_ways", "limit_broken", "sample_pieces", "weld_polyline", "weld_polylines"]
 
 #: Arcs within this angle of a semicircle are not tried (their circles are centred on the
 #: chord, where the family's parameter λ runs off to infinity); two pieces make them.
@@ -58,6 +58,10 @@ _SEMICIRCLE_GAP = math.radians(2.0)
 
 #: Array elements (start vertices × ends × points) one batched run search holds.
 _CHUNK = 1 << 20
+
+#: The run search starts afresh at every this many vertices of a polyline; at the others
+#: from the reach of one before (a power of two).
+_SEED_STRIDE = 8
 
 #: Fractions of each move at which its points are held as well as its ends.
 _ON_MOVES = (0.25, 0.5, 0.75)
@@ -215,15 +219,18 @@ def _progress(x, y, h, lam, side) -> np.ndarray:
     """How far along its run's piece each point lies ``(R, K)``: for a line the distance
     from the start along the chord, for an arc the angle turned from the start about the
     centre, in the arc's sense (points just before the start come out negative)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    out = x + h[:, None]
+    arc = np.flatnonzero(lam != 0)          # the angles only where they are needed
+    if len(arc):
+        x, y, h, lam, side = x[arc], y[arc], h[arc], lam[arc], side[arc]
         yc = (0.5 / lam)[:, None]
         sense = -side[:, None]                       # below the chord: counter-clockwise
         start = np.arctan2(-yc, -h[:, None])
         turned = np.mod(sense * (np.arctan2(y - yc, x) - start), 2 * math.pi)
         radius = np.sqrt(h[:, None] ** 2 + yc * yc)
         # A point a little before the start (within tol) is at a small negative angle.
-        turned = np.where(turned > 2 * math.pi - 2 * np.minimum(1.0, 1.0 / radius), turned - 2 * math.pi, turned)
-    return np.where((lam == 0)[:, None], x + h[:, None], turned)
+        out[arc] = np.where(turned > 2 * math.pi - 2 * np.minimum(1.0, 1.0 / radius), turned - 2 * math.pi, turned)
+    return out
 
 
 def _max_gap(x, y, h, lam, valid) -> np.ndarray:
@@ -285,21 +292,42 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
         Two consecutive vertices are always joined by their move, so there is always a
         segmentation; where moves of zero length repeat a vertex they are skipped.
     """
-    pts = points.detach().cpu().double().numpy() if isinstance(points, Tensor) else \
-        np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
-        raise ValueError(f"weld_polyline takes planar vertices (M, 2), M >= 2; got {tuple(pts.shape)}")
+    return weld_polylines([points], tol, max_radius=max_radius, chord_error=chord_error,
+                          both_ways=both_ways, checks=checks, line_tol=line_tol)[0]
+
+
+def weld_polylines(polylines: Sequence, tol: float, *, max_radius: float = math.inf,
+                   chord_error: Callable | None = None, both_ways: bool = True,
+                   checks: int = 8, line_tol: float | None = None) -> list[list[dict]]:
+    """:func:`weld_polyline` of each of many polylines ``[(M_k, 2), ...]``, searched
+    together: their vertices in one array, each run search and check one array program
+    for all of them (a tool path is small, and the programs' fixed cost was most of its
+    weld), each polyline's pieces as its weld alone gives them."""
+    paths = []
+    for points in polylines:
+        pts = points.detach().cpu().double().numpy() if isinstance(points, Tensor) else \
+            np.asarray(points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+            raise ValueError(f"weld_polyline takes planar vertices (M, 2), M >= 2; got {tuple(pts.shape)}")
+        step = np.hypot(*(pts[1:] - pts[:-1]).T)
+        index = np.flatnonzero(np.concatenate([[True], step > 0]))
+        if len(index) < 2:
+            raise ValueError("the polyline has no length (all its vertices coincide)")
+        paths.append((pts[index], index))
     if not tol > 0:
         raise ValueError(f"tol must be positive, got {tol}")
-    step = np.hypot(*(pts[1:] - pts[:-1]).T)
-    keep = np.concatenate([[True], step > 0])
-    index = np.flatnonzero(keep)
-    pts = pts[index]
+    if not paths:
+        return []
+    # The polylines one after another; the move from one's last vertex to the next one's
+    # first is never part of a run (no run passes its polyline's last vertex), and the
+    # dynamic program crosses it as a move of its own, dropped below.
+    sizes = np.array([len(p) for p, _ in paths])
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    pts = np.concatenate([p for p, _ in paths])
     m = pts.shape[0]
-    if m < 2:
-        raise ValueError("the polyline has no length (all its vertices coincide)")
-    # Vertex k (0 < k < m-1) and the move points of move k are owned by move k (the
-    # vertex before them).
+    stop = np.repeat(offsets[1:] - 1, sizes)              # each vertex's polyline's last
+    # Vertex k (not a polyline's last) and the move points of move k are owned by move k
+    # (the vertex before them).
     fractions = np.array((0.0,) + (_ON_MOVES if both_ways else ()))
     starts, moves = pts[:-1], pts[1:] - pts[:-1]
     dense = (starts[:, None, :] + fractions[None, :, None] * moves[:, None, :]).reshape(-1, 2)
@@ -307,11 +335,14 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
     vertex = np.tile(fractions == 0, m - 1)
     # A move's own start vertex is its run's end a, not a point it must hold.
     dense, owner, vertex = dense[1:], owner[1:], vertex[1:]
+
     def fits(rows: np.ndarray, ends: np.ndarray):
         """``(ok, lam, side)`` of the runs ``rows[n]..ends[n]``, searched together in
         chunks of similar length (bounded work: runs × points)."""
-        ok, lam, side = np.zeros(len(rows), bool), np.zeros(len(rows)), np.ones(len(rows))
-        order = np.argsort(ends - rows, kind="stable")
+        # A single move always fits: its line holds it exactly.
+        ok, lam, side = ends == rows + 1, np.zeros(len(rows)), np.ones(len(rows))
+        order = np.flatnonzero(~ok)
+        order = order[np.argsort((ends - rows)[order], kind="stable")]
         lengths = (ends - rows)[order]
         c = 0
         while c < len(order):
@@ -326,84 +357,139 @@ def weld_polyline(points, tol: float, *, max_radius: float = math.inf,
         return ok, lam, side
 
     # reach[i]: the farthest end of a run from vertex i that one piece holds, found by
-    # galloping (ends i+2, i+4, i+8, ...) and bisection, for all vertices together; the
-    # runs to nearer ends are taken to fit as well (checked where chosen, below).  A move
-    # alone always fits (its line holds it exactly).
-    last = m - 1
+    # galloping and bisection, for many start vertices together; the runs to nearer ends
+    # are taken to fit as well (checked where chosen, below).  A move alone always fits
+    # (its line holds it exactly).
     reach = np.arange(1, m)
     lam_at, side_at = np.zeros(m - 1), np.ones(m - 1)
-    rows, bad = np.arange(m - 1), np.full(m - 1, last + 1)
-    length = 2
-    while len(rows):
-        ends = np.minimum(rows + length, last)
-        ok, lam, side = fits(rows, ends)
-        reach[rows[ok]], lam_at[rows[ok]], side_at[rows[ok]] = ends[ok], lam[ok], side[ok]
-        bad[rows[~ok]] = ends[~ok]
-        rows = rows[ok & (ends < last)]
-        length *= 2
-    rows = np.flatnonzero(bad - reach > 1)
-    while len(rows):
-        ends = (reach[rows] + bad[rows]) // 2
-        ok, lam, side = fits(rows, ends)
-        reach[rows[ok]], lam_at[rows[ok]], side_at[rows[ok]] = ends[ok], lam[ok], side[ok]
-        bad[rows[~ok]] = ends[~ok]
-        rows = rows[bad[rows] - reach[rows] > 1]
+    bad = stop[:-1] + 1
+
+    def farthest(rows: np.ndarray, base: np.ndarray, length: int) -> None:
+        """reach[rows]: tested at ends ``base + length · 2^k`` until one fails, then by
+        bisection."""
+        live = rows
+        while len(live):
+            ends = np.minimum(base + length, stop[live])
+            ok, lam, side = fits(live, ends)
+            reach[live[ok]], lam_at[live[ok]], side_at[live[ok]] = ends[ok], lam[ok], side[ok]
+            bad[live[~ok]] = ends[~ok]
+            more = ok & (ends < stop[live])
+            live, base = live[more], base[more]
+            length *= 2
+        live = rows[bad[rows] - reach[rows] > 1]
+        while len(live):
+            ends = (reach[live] + bad[live]) // 2
+            ok, lam, side = fits(live, ends)
+            reach[live[ok]], lam_at[live[ok]], side_at[live[ok]] = ends[ok], lam[ok], side[ok]
+            bad[live[~ok]] = ends[~ok]
+            live = live[bad[live] - reach[live] > 1]
+
+    # Every _SEED_STRIDE-th vertex of each polyline from scratch (ends i+2, i+4, i+8, ...);
+    # the others from the reach of the vertex half a stride, a quarter, ... before it,
+    # which theirs is near (ends g, g+1, g+3, ... from its reach g): a few runs each.
+    rows = np.flatnonzero(np.arange(m - 1) < stop[:-1])
+    local = rows - np.repeat(offsets[:-1], sizes - 1)
+    farthest(rows[local % _SEED_STRIDE == 0], rows[local % _SEED_STRIDE == 0], 2)
+    stride = _SEED_STRIDE
+    while stride > 1:
+        half = stride // 2
+        seeded = rows[local % stride == half]
+        guess = np.clip(reach[seeded - half], seeded + 1, stop[seeded])
+        farthest(seeded, guess - 1, 1)
+        stride = half
     excluded: set = set()                         # runs (i, j) known not to fit
+    tested: dict = {}                             # (i, j): (lam, side) of runs found to fit
+    out: list = [None] * len(paths)
+    chains: dict = {}
+    active = list(range(len(paths)))              # the polylines whose weld is not settled
+    allowed_line = tol if line_tol is None else max(tol, line_tol)
     for _ in range(max(1, checks) if both_ways else 1):
-        while True:
-            chain = _fewest(reach, excluded)
-            firsts = np.array([i for i, _ in chain])
-            lasts = np.array([j for _, j in chain])
-            lams, sides = lam_at[firsts].copy(), side_at[firsts].copy()
-            single = lasts == firsts + 1
-            lams[single], sides[single] = 0.0, 1.0
-            unsure = ~single & (lasts != reach[firsts])
+        # Each polyline's fewest runs; those short of their start's reach are tested (all
+        # polylines' together), and where one fails it is excluded and its polyline's
+        # runs chosen again.
+        choosing = active
+        while choosing:
+            for k in choosing:
+                chains[k] = _fewest(reach, excluded, offsets[k], offsets[k + 1] - 1)
+            firsts = np.concatenate([[i for i, _ in chains[k]] for k in choosing]).astype(np.int64)
+            lasts = np.concatenate([[j for _, j in chains[k]] for k in choosing]).astype(np.int64)
+            unsure = (lasts > firsts + 1) & (lasts != reach[firsts])
             if not unsure.any():
                 break
             ok, lam, side = fits(firsts[unsure], lasts[unsure])
-            lams[unsure], sides[unsure] = lam, side
-            if ok.all():
+            tested.update(zip(zip(firsts[unsure][ok].tolist(), lasts[unsure][ok].tolist()),
+                              zip(lam[ok].tolist(), side[ok].tolist())))
+            failed = list(zip(firsts[unsure][~ok].tolist(), lasts[unsure][~ok].tolist()))
+            if not failed:
                 break
             # A run nearer than reach that no piece holds (ending near a semicircle, where
             # the circles through its ends are centred on the chord): another is chosen.
-            excluded.update(zip(firsts[unsure][~ok].tolist(), lasts[unsure][~ok].tolist()))
-        pieces = [_piece(pts[i], pts[j], float(lam), float(side), int(index[i]), int(index[j]))
-                  for (i, j), lam, side in zip(chain, lams, sides)]
+            excluded.update(failed)
+            again = set(np.searchsorted(offsets, [i for i, _ in failed], side="right") - 1)
+            choosing = [k for k in choosing if k in again]
+        owners = np.concatenate([np.full(len(chains[k]), k) for k in active])
+        firsts = np.concatenate([[i for i, _ in chains[k]] for k in active]).astype(np.int64)
+        lasts = np.concatenate([[j for _, j in chains[k]] for k in active]).astype(np.int64)
+        lams, sides = lam_at[firsts].copy(), side_at[firsts].copy()
+        single = lasts == firsts + 1
+        lams[single], sides[single] = 0.0, 1.0
+        for n in np.flatnonzero(~single & (lasts != reach[firsts])):
+            lams[n], sides[n] = tested[int(firsts[n]), int(lasts[n])]
+        pieces = [_piece(pts[i], pts[j], float(lam), float(side), int(paths[k][1][i - offsets[k]]),
+                         int(paths[k][1][j - offsets[k]]))
+                  for i, j, lam, side, k in zip(firsts, lasts, lams, sides, owners)]
         if not both_ways:
-            return pieces
-        worst = _own_deviations(pieces, pts, firsts.tolist(), lasts.tolist(), tol)
-        allowed = np.where(lams == 0, tol if line_tol is None else max(tol, line_tol), tol)
+            for k in active:
+                out[k] = [p for p, o in zip(pieces, owners) if o == k]
+            return out
+        worst = _own_deviations(pieces, pts, firsts, lasts, tol)
+        allowed = np.where(lams == 0, allowed_line, tol)
         missed = (lasts > firsts + 1) & (worst > allowed)
-        if not missed.any():
-            for piece, w in zip(pieces, worst):
-                piece["deviation"] = float(w)
-            return pieces
+        for piece, w in zip(pieces, worst):
+            piece["deviation"] = float(w)
+        failing = set(owners[missed].tolist())
+        for k in active:
+            if k not in failing:
+                out[k] = [p for p, o in zip(pieces, owners) if o == k]
         excluded.update(zip(firsts[missed].tolist(), lasts[missed].tolist()))
+        last_round = (pieces, owners, firsts, lasts, missed)
+        active = [k for k in active if k in failing]
+        if not active:
+            return out
     # The last round still missed: those runs become their moves.
-    out = []
-    for (i, j), piece, w, most in zip(chain, pieces, worst, allowed):
-        if j > i + 1 and w > most:
-            out += [dict(_piece(pts[k], pts[k + 1], 0.0, 1.0, int(index[k]), int(index[k + 1])), deviation=0.0)
-                    for k in range(i, j)]
+    pieces, owners, firsts, lasts, missed = last_round
+    final = set(active)
+    for k in active:
+        out[k] = []
+    for piece, k, i, j, miss in zip(pieces, owners, firsts, lasts, missed):
+        if k not in final:
+            continue
+        if miss:
+            index, o = paths[k][1], offsets[k]
+            out[k] += [dict(_piece(pts[v], pts[v + 1], 0.0, 1.0, int(index[v - o]), int(index[v + 1 - o])),
+                            deviation=0.0) for v in range(i, j)]
         else:
-            out.append(dict(piece, deviation=float(w)))
+            out[k].append(piece)
     return out
 
 
-def _fewest(reach: np.ndarray, excluded: set) -> list[tuple[int, int]]:
-    """The fewest runs ``(i, j)`` from vertex 0 to the last, where from vertex ``i`` every
-    end ``i + 1 .. reach[i]`` may be taken but the ``excluded`` runs (never a single
-    move): a dynamic program over the vertices, each run's start the first vertex that
-    reaches its end with the fewest pieces."""
-    m = len(reach) + 1
+def _fewest(reach: np.ndarray, excluded: set, lo: int = 0, hi: int | None = None) -> list[tuple[int, int]]:
+    """The fewest runs ``(i, j)`` from vertex ``lo`` to ``hi`` (default the last), where
+    from vertex ``i`` every end ``i + 1 .. reach[i]`` may be taken but the ``excluded``
+    runs (never a single move): a dynamic program over the vertices, each run's start
+    the first vertex that reaches its end with the fewest pieces."""
+    hi = len(reach) if hi is None else int(hi)
+    lo = int(lo)
+    m = hi - lo + 1
     best = np.full(m, m, dtype=np.int64)
     came = np.zeros(m, dtype=np.int64)
     best[0] = 0
     skip: dict = {}
     for i, j in excluded:
-        skip.setdefault(i, []).append(j - i - 1)
+        if lo <= i < hi:
+            skip.setdefault(i - lo, []).append(j - i - 1)
     for i in range(m - 1):
-        ends = slice(i + 1, int(reach[i]) + 1)
+        ends = slice(i + 1, min(int(reach[i + lo]) - lo, m - 1) + 1)
         better = best[ends] > best[i] + 1
         if i in skip:
             better[skip[i]] = False
@@ -411,7 +497,7 @@ def _fewest(reach: np.ndarray, excluded: set) -> list[tuple[int, int]]:
         came[ends] = np.where(better, i, came[ends])
     chain, j = [], m - 1
     while j > 0:
-        chain.append((int(came[j]), j))
+        chain.append((int(came[j]) + lo, j + lo))
         j = int(came[j])
     chain.reverse()
     return chain
@@ -472,10 +558,8 @@ def _own_deviations(pieces, pts: np.ndarray, firsts, lasts, tol: float) -> np.nd
         points = _points_at(arrays, which, along)
         place = run[f[which]] + along * (run[l[which]] - run[f[which]])
         near = np.searchsorted(run, place, side="right") - 1
-        gap = np.full(len(points), np.inf)
-        for shift in range(-1, 2):
-            k = np.clip(near + shift, f[which], l[which] - 1)
-            gap = np.minimum(gap, _to_segments(points, pts[k], pts[k + 1]))
+        k = np.clip(near[:, None] + np.arange(-1, 2), f[which][:, None], l[which][:, None] - 1)
+        gap = _to_segments(points[:, None, :], pts[k], pts[k + 1]).min(1)
         np.maximum.at(found, which, gap)
         half = 0.5 * width * length[which]
         upper = gap + half
@@ -513,9 +597,11 @@ def _own_deviations(pieces, pts: np.ndarray, firsts, lasts, tol: float) -> np.nd
 def _to_segments(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distances ``(...)`` of points ``(..., 2)`` from the segments ``a``–``b`` ``(..., 2)``
     (broadcast)."""
-    ab, rel = b - a, points - a
-    t = np.clip((rel * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300), 0.0, 1.0)
-    return np.hypot(*np.moveaxis(rel - t[..., None] * ab, -1, 0))
+    # Coordinates apart: a reduction over an axis of two is numpy's slowest case.
+    abx, aby = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    rx, ry = points[..., 0] - a[..., 0], points[..., 1] - a[..., 1]
+    t = np.clip((rx * abx + ry * aby) / np.maximum(abx * abx + aby * aby, 1e-300), 0.0, 1.0)
+    return np.hypot(rx - t * abx, ry - t * aby)
 
 
 # --------------------------------------------------------------------------- checking
@@ -543,11 +629,17 @@ def _piece_arrays(pieces: Sequence[dict]) -> dict:
 
 def _points_at(arrays: dict, piece: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Points ``(S, 2)`` at fractions ``u (S,)`` of the lengths of pieces ``piece (S,)``."""
-    phi = arrays["angle"][piece] + arrays["sense"][piece] * arrays["sweep"][piece] * u
-    on_arc = arrays["centre"][piece] + arrays["radius"][piece, None] * np.stack([np.cos(phi), np.sin(phi)], 1)
     start = arrays["start"][piece]
-    on_line = start + u[:, None] * (arrays["end"][piece] - start)
-    return np.where(arrays["arc"][piece, None], on_arc, on_line)
+    out = start + u[:, None] * (arrays["end"][piece] - start)
+    # The cosines and sines only where they are needed: most checked pieces are lines.
+    arc = np.flatnonzero(arrays["arc"][piece])
+    if len(arc):
+        on = piece[arc]
+        phi = arrays["angle"][on] + arrays["sense"][on] * arrays["sweep"][on] * u[arc]
+        centre, radius = arrays["centre"][on], arrays["radius"][on]
+        out[arc, 0] = centre[:, 0] + radius * np.cos(phi)
+        out[arc, 1] = centre[:, 1] + radius * np.sin(phi)
+    return out
 
 
 def _sampled(arrays: dict, step: float):

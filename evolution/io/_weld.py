@@ -31,6 +31,7 @@ between two of the path's vertices, which is printed as it was read and keeps it
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -43,10 +44,10 @@ import torch
 from ..engine._data import densify
 from ..fitting._runs import CORNER_ANGLE
 from ..fitting._smooth import G1_JUMP, corner_cuts, joint_turns, smooth_joints
-from ..fitting._weld import deviation_both_ways, limit_broken, sample_pieces, weld_polyline
+from ..fitting._weld import _piece_arrays, deviation_both_ways, limit_broken, weld_polylines
 from ._gcode_read import GcodeProgram, _read, read_gcode
 from ._gcode_write import _split_piece, _started_at, write_gcode
-from ._many import fit_many
+from ._many import _batches, fit_many
 
 __all__ = ["MAX_RADIUS", "PathWeld", "WeldReport", "weld_gcode"]
 
@@ -295,10 +296,28 @@ def _admissible(pieces, vertices, tol, max_radius, chord_error, box, line_tol=No
     if over:
         return False, deviation, "beyond tol"
     lo, hi = box
-    samples, _ = sample_pieces(pieces, tol)
-    if (samples < lo - tol).any() or (samples > hi + tol).any():
+    low, high = _bounding_box(pieces)
+    if (low < lo - tol).any() or (high > hi + tol).any():
         return False, deviation, "outside the layer"
     return True, deviation, ""
+
+
+def _bounding_box(pieces) -> tuple[np.ndarray, np.ndarray]:
+    """The corners ``(2,)``, low and high, of the smallest box that holds planar pieces:
+    their ends, and where an arc's sweep passes an axis direction, its extreme there."""
+    arrays = _piece_arrays(pieces)
+    ends = np.concatenate([arrays["start"], arrays["end"]])
+    low, high = ends.min(0), ends.max(0)
+    arc = np.flatnonzero(arrays["arc"])
+    if len(arc):
+        centre, radius = arrays["centre"][arc], arrays["radius"][arc]
+        for axis, sign, direction in ((0, 1, 0.0), (1, 1, 0.5 * math.pi), (0, -1, math.pi), (1, -1, 1.5 * math.pi)):
+            turned = np.mod(arrays["sense"][arc] * (direction - arrays["angle"][arc]), 2 * math.pi)
+            passes = turned <= arrays["sweep"][arc]
+            if passes.any():
+                extreme = centre[passes, axis] + sign * radius[passes]
+                low[axis], high[axis] = min(low[axis], extreme.min()), max(high[axis], extreme.max())
+    return low, high
 
 
 def _as_written_deviation(pieces, vertices, deviation: float, rounding: float, exact: bool) -> float:
@@ -379,15 +398,21 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     g0: list = [None] * len(vertices)
     lines = [path.last_line - path.first_line + 1 for path in program.paths]   # lines replaced
     welded = [i for i, moves in enumerate(lines) if moves >= 2]
-    for i, pieces in zip(welded, fit_many(_weld_g0, [vertices[i] for i in welded], workers=workers,
-                                          progress=False,
-                                          each=[{"moves": lines[i], "loop": loops[i]} for i in welded],
-                                          tol=inner, line_tol=line_tol, max_radius=max_radius,
-                                          mm_per_arc_segment=mm_per_arc_segment,
-                                          min_arc_segments=min_arc_segments)):
+    # Whole batches of paths a task, each welded as one (the paths are small: one at a
+    # time, the run search's fixed cost was most of a weld).
+    cores = (os.cpu_count() or 1) if workers is None else int(workers)
+    batches = [[welded[k] for k in batch] for batch in _batches([vertices[i] for i in welded], cores)]
+    for batch, pieces in zip(batches, fit_many(_weld_g0, [[vertices[i] for i in batch] for batch in batches],
+                                               workers=workers, progress=False,
+                                               each=[{"moves": [lines[i] for i in batch],
+                                                      "loop": [loops[i] for i in batch]} for batch in batches],
+                                               tol=inner, line_tol=line_tol, max_radius=max_radius,
+                                               mm_per_arc_segment=mm_per_arc_segment,
+                                               min_arc_segments=min_arc_segments)):
         if isinstance(pieces, BaseException):
             raise pieces
-        g0[i] = pieces
+        for i, weld in zip(batch, pieces):
+            g0[i] = weld
     pairs = _continuing_pairs(program)
     across = _smoothed_across(pairs, vertices, g0, workers, digits, tol=inner, max_radius=max_radius,
                               mm_per_arc_segment=mm_per_arc_segment, min_arc_segments=min_arc_segments)
@@ -497,17 +522,21 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                       program)
 
 
-def _weld_g0(points: np.ndarray, *, tol: float, line_tol: float | None, moves: int, loop: bool,
-             max_radius: float, mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list | None:
-    """A path's G0 weld (:func:`weld_polyline`, its lines between vertices held to
-    ``line_tol``; then :func:`smooth_joints`), or None where it would not replace its
-    ``moves`` lines by fewer; a module function, so that worker processes can run it."""
+def _weld_g0(paths: list, *, tol: float, line_tol: float | None, moves: list, loop: list,
+             max_radius: float, mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list:
+    """The G0 welds of tool paths ``[(M_k, 2), ...]`` (:func:`weld_polylines`, all searched
+    together, lines between vertices held to ``line_tol``; then :func:`smooth_joints`),
+    each None where it would not replace its ``moves[k]`` lines by fewer; a module
+    function, so that worker processes can run it."""
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
-    pieces = weld_polyline(points, tol, max_radius=max_radius, chord_error=chord_error, line_tol=line_tol)
-    if len(pieces) < moves:
-        pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error,
-                               closed=loop)
-    return pieces if len(pieces) < moves else None
+    out = []
+    welds = weld_polylines(paths, tol, max_radius=max_radius, chord_error=chord_error, line_tol=line_tol)
+    for points, pieces, lines, closed in zip(paths, welds, moves, loop):
+        if len(pieces) < lines:
+            pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error,
+                                   closed=closed)
+        out.append(pieces if len(pieces) < lines else None)
+    return out
 
 
 def _continuing_pairs(program: GcodeProgram) -> list[tuple[int, int]]:
@@ -575,8 +604,8 @@ def _smoothed_across(pairs: list, vertices: list, g0: list, workers, digits: int
             own = [p for p in pieces if lo <= p["first"] and p["last"] <= hi]
             if not any(p["changed"] for p in own):
                 continue
-            # A piece's deviation was its joined stretch's: measured again on this path.
-            out[i] = [{k: v for k, v in p.items() if k not in ("deviation", "changed")}
+            # Each piece's deviation is its path's, measured on this path in the worker.
+            out[i] = [{k: v for k, v in p.items() if k != "changed"}
                       | dict(first=p["first"] - int(lo), last=p["last"] - int(lo)) for p in own]
     return out
 
@@ -584,8 +613,9 @@ def _smoothed_across(pairs: list, vertices: list, g0: list, workers, digits: int
 def _smooth_joined(points: np.ndarray, *, pieces: list, pinned: list, tol: float, max_radius: float,
                    mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list:
     """:func:`smooth_joints` of the joined G0 welds of paths that go on into each other,
-    their joints ``pinned``, each marked ``changed`` or not; a module function, so that
-    worker processes can run it."""
+    their joints ``pinned``, each marked ``changed`` or not, and the pieces of each path
+    that changed given its ``deviation`` (both ways, from that path's own moves); a module
+    function, so that worker processes can run it."""
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
     pinned = set(pinned)
     turns = joint_turns(pieces)
@@ -600,6 +630,13 @@ def _smooth_joined(points: np.ndarray, *, pieces: list, pinned: list, tol: float
             out += [dict(p, changed=p is not q) for p, q in zip(smooth, pieces[a:b])]
         else:
             out += [dict(p, changed=False) for p in pieces[a:b]]
+    ends = [0, *sorted(pinned), len(points) - 1]
+    for lo, hi in zip(ends[:-1], ends[1:]):
+        own = [k for k, p in enumerate(out) if lo <= p["first"] and p["last"] <= hi]
+        if any(out[k]["changed"] for k in own):
+            deviation = max(deviation_both_ways([out[k] for k in own], points[lo:hi + 1], tol))
+            for k in own:
+                out[k] = dict(out[k], deviation=deviation)
     return out
 
 
