@@ -56,8 +56,14 @@ __all__ = ["deviation_both_ways", "limit_broken", "sample_pieces", "weld_polylin
 #: chord, where the family's parameter λ runs off to infinity); two pieces make them.
 _SEMICIRCLE_GAP = math.radians(2.0)
 
-#: Array elements (start vertices × ends × points) one batched run search holds.
-_CHUNK = 1 << 20
+#: Array elements (start vertices × ends × points) one batched run search holds: its
+#: temporaries stay in cache (the first 10 layers of the brace print, all paths as one
+#: batch: 3.2 s at 2^20, 2.4 s at 2^16 and 2^15).
+_CHUNK = 1 << 16
+
+#: Pieces one call of the per-piece check measures (its temporaries in cache: the first
+#: 10 layers of the brace print as one batch, 2.8 s all at once, 2.1-2.3 s at 64).
+_CHECKED = 64
 
 #: The run search starts afresh at every this many vertices of a polyline; at the others
 #: from the reach of one before (a power of two).
@@ -442,7 +448,10 @@ def weld_polylines(polylines: Sequence, tol: float, *, max_radius: float = math.
             for k in active:
                 out[k] = [p for p, o in zip(pieces, owners) if o == k]
             return out
-        worst = _own_deviations(pieces, pts, firsts, lasts, tol)
+        # A few dozen pieces a call: the check's temporaries stay in cache.
+        worst = np.concatenate([np.zeros(0)] + [
+            _own_deviations(pieces[c:c + _CHECKED], pts, firsts[c:c + _CHECKED], lasts[c:c + _CHECKED], tol)
+            for c in range(0, len(pieces), _CHECKED)])
         allowed = np.where(lams == 0, allowed_line, tol)
         missed = (lasts > firsts + 1) & (worst > allowed)
         for piece, w in zip(pieces, worst):
