@@ -434,6 +434,8 @@ def weld_polylines(polylines: Sequence, tol: float, *, max_radius: float = math.
             again = set(np.searchsorted(offsets, [i for i, _ in failed], side="right") - 1)
             choosing = [k for k in choosing if k in again]
         owners = np.concatenate([np.full(len(chains[k]), k) for k in active])
+        # Polyline active[n]'s pieces are pieces[bounds[n]:bounds[n + 1]].
+        bounds = np.cumsum([0] + [len(chains[k]) for k in active])
         firsts = np.concatenate([[i for i, _ in chains[k]] for k in active]).astype(np.int64)
         lasts = np.concatenate([[j for _, j in chains[k]] for k in active]).astype(np.int64)
         lams, sides = lam_at[firsts].copy(), side_at[firsts].copy()
@@ -445,8 +447,8 @@ def weld_polylines(polylines: Sequence, tol: float, *, max_radius: float = math.
                          int(paths[k][1][j - offsets[k]]))
                   for i, j, lam, side, k in zip(firsts, lasts, lams, sides, owners)]
         if not both_ways:
-            for k in active:
-                out[k] = [p for p, o in zip(pieces, owners) if o == k]
+            for n, k in enumerate(active):
+                out[k] = pieces[bounds[n]:bounds[n + 1]]
             return out
         # A few dozen pieces a call: the check's temporaries stay in cache.
         worst = np.concatenate([np.zeros(0)] + [
@@ -457,9 +459,9 @@ def weld_polylines(polylines: Sequence, tol: float, *, max_radius: float = math.
         for piece, w in zip(pieces, worst):
             piece["deviation"] = float(w)
         failing = set(owners[missed].tolist())
-        for k in active:
+        for n, k in enumerate(active):
             if k not in failing:
-                out[k] = [p for p, o in zip(pieces, owners) if o == k]
+                out[k] = pieces[bounds[n]:bounds[n + 1]]
         excluded.update(zip(firsts[missed].tolist(), lasts[missed].tolist()))
         last_round = (pieces, owners, firsts, lasts, missed)
         active = [k for k in active if k in failing]

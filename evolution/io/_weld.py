@@ -600,8 +600,7 @@ def _smoothed_across(pairs: list, vertices: list, g0: list, workers, digits: int
         # of 0.01 mm, its centre rounded), and such an arc would replace a line for nothing.
         if _kinks(_as_written(pieces, digits)) >= _kinks(_as_written(job["pieces"], digits)):
             continue
-        for i, lo, hi in zip(run, offsets[:-1], offsets[1:]):
-            own = [p for p in pieces if lo <= p["first"] and p["last"] <= hi]
+        for i, lo, hi, own in zip(run, offsets[:-1], offsets[1:], _each_paths(pieces, offsets)):
             if not any(p["changed"] for p in own):
                 continue
             # Each piece's deviation is its path's, measured on this path in the worker.
@@ -631,13 +630,24 @@ def _smooth_joined(points: np.ndarray, *, pieces: list, pinned: list, tol: float
         else:
             out += [dict(p, changed=False) for p in pieces[a:b]]
     ends = [0, *sorted(pinned), len(points) - 1]
-    for lo, hi in zip(ends[:-1], ends[1:]):
-        own = [k for k, p in enumerate(out) if lo <= p["first"] and p["last"] <= hi]
-        if any(out[k]["changed"] for k in own):
-            deviation = max(deviation_both_ways([out[k] for k in own], points[lo:hi + 1], tol))
-            for k in own:
-                out[k] = dict(out[k], deviation=deviation)
-    return out
+    measured = []
+    for lo, hi, own in zip(ends[:-1], ends[1:], _each_paths(out, ends)):
+        if any(p["changed"] for p in own):
+            deviation = max(deviation_both_ways(own, points[lo:hi + 1], tol))
+            own = [dict(p, deviation=deviation) for p in own]
+        measured += own
+    return measured
+
+
+def _each_paths(pieces: list[dict], offsets) -> list[list[dict]]:
+    """The pieces of a chain of joined paths (in order, ``first`` and ``last`` vertex
+    indices) that lie on each path, path ``k`` the vertices ``offsets[k] .. offsets[k + 1]``."""
+    firsts = np.array([p["first"] for p in pieces])
+    lasts = np.array([p["last"] for p in pieces])
+    offsets = np.asarray(offsets)
+    starts = np.searchsorted(firsts, offsets[:-1], side="left")
+    stops = np.searchsorted(lasts, offsets[1:], side="right")
+    return [pieces[a:b] for a, b in zip(starts, stops)]
 
 
 def _fitted_pieces(result, failures: list, max_radius: float) -> list | None:
