@@ -624,6 +624,56 @@ def test_the_chain_jacobian_matches_finite_differences():
     assert np.allclose(np.abs(d), np.abs(exact), atol=1e-12)
 
 
+def test_the_chain_is_tangent_continuous_as_reflections_make_it():
+    from evolution.fitting import _smooth
+
+    rng = np.random.default_rng(5)
+    count = 30
+    joints = np.cumsum(rng.uniform(0.2, 1.0, size=(count + 1, 2)) * [1.0, 0.3], 0)
+    x = np.concatenate([[0.7], joints[1:-1].ravel()])
+    _, tangents, curvatures = _smooth._chain(x, joints[0], joints[-1], count)
+    # The reference: the start tangent reflected in each chord in turn.
+    t = np.array([math.cos(0.7), math.sin(0.7)])
+    for k in range(count):
+        c = joints[k + 1] - joints[k]
+        assert np.allclose(tangents[k], t, atol=1e-12)
+        assert math.isclose(curvatures[k], 2 * (t[0] * c[1] - t[1] * c[0]) / (c @ c), rel_tol=1e-10, abs_tol=1e-12)
+        t = 2 * (t @ c) / (c @ c) * c - t
+
+
+def test_smoothing_residual_nodes_weigh_each_move_as_its_samples():
+    from evolution.fitting import _smooth
+    from evolution.fitting._weld import _edge_samples
+
+    step = 0.05
+    lengths = np.array([0.01, 0.03, 0.1, 0.15, 0.2, 1.0, 3.0])
+    # Chords of a circle of radius 20 about (0, 20), as moves lie along the arcs they weld.
+    angle = np.concatenate([[0.0], np.cumsum(lengths)]) / 20.0
+    verts = np.stack([20.0 * np.sin(angle), 20.0 - 20.0 * np.cos(angle)], 1)
+    points, move, root_weight = _smooth._residual_nodes(verts, step)
+    counts = np.maximum(1, np.ceil(np.hypot(*np.diff(verts, axis=0).T) / step))
+    weight = root_weight ** 2
+    assert np.allclose(np.bincount(move, weight), counts + 1)
+    dense, on = _edge_samples(verts, step, edges=True)
+    for k in range(len(lengths)):
+        a, b = verts[k], verts[k + 1]
+        u = (points[move == k] - a) @ (b - a) / ((b - a) @ (b - a))
+        assert np.allclose(a + u[:, None] * (b - a), points[move == k], atol=1e-12)     # on the move
+        if counts[k] <= 3:
+            assert np.array_equal(points[move == k], dense[on == k])     # the samples themselves
+        else:
+            # Four nodes integrate a quintic along the move exactly ...
+            assert math.isclose(weight[move == k] @ u ** 5 / (counts[k] + 1), 1 / 6, rel_tol=1e-12)
+            # ... and a point's squared distance from the circle as its integral along
+            # the move, which the samples' sum reaches as they get denser.
+            def square(p):
+                return (np.hypot(*(p - [0.0, 20.0]).T) - 20.0) ** 2
+            fine = np.linspace(0.0, 1.0, 100_001)
+            integral = (counts[k] + 1) * square(a + fine[:, None] * (b - a)).mean()
+            assert math.isclose(weight[move == k] @ square(points[move == k]), integral, rel_tol=1e-3)
+            assert math.isclose(square(dense[on == k]).sum(), integral, rel_tol=2 / (counts[k] + 1))
+
+
 def test_weld_gcode_counts_the_joints_left_kinked():
     pts = _csv("small_feature_lobe.csv")
     text = _gcode([pts])

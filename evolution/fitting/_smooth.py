@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ._runs import CORNER_ANGLE
-from ._weld import _cross, _edge_samples, _piece_arrays, deviation_both_ways, limit_broken
+from ._weld import _cross, _piece_arrays, deviation_both_ways, limit_broken
 
 __all__ = ["G1_JUMP", "joint_turns", "smooth_joints"]
 
@@ -49,6 +49,35 @@ _SEAM = 20.0
 
 #: Evaluations per parameter a least-squares stage may take.
 _EVALUATIONS = 30
+
+#: Gauss-Lobatto nodes and weights on [0, 1] (four nodes: exact to degree 5, the ends
+#: among them, so a move's vertices are still residuals).
+_LOBATTO_U = np.array([0.0, 0.5 - 0.5 / math.sqrt(5.0), 0.5 + 0.5 / math.sqrt(5.0), 1.0])
+_LOBATTO_W = np.array([1.0, 5.0, 5.0, 1.0]) / 12.0
+
+
+def _residual_nodes(verts: np.ndarray, step: float):
+    """Where a chain's distances from the moves ``verts (M, 2)`` are residuals: points
+    ``(S, 2)``, the move ``(S,)`` each lies on, and the square root of its weight ``(S,)``.
+
+    The sum of weighted squares is that of samples at most ``step`` apart along each move,
+    ends included (a move of ``c`` steps: ``c + 1`` samples), but a move of more than three
+    steps is integrated by Gauss-Lobatto's four nodes, weighted to as many samples: a
+    point's distance from a circle is close to quadratic along a move, its square to
+    quartic, so the four nodes give the samples' mean to within their own error, at a
+    fraction of their count on long moves (a stretch of arcs welded through moves 1 mm
+    long had 23 samples a move)."""
+    a, b = verts[:-1], verts[1:]
+    counts = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / step)).astype(np.int64)
+    long = counts > 3
+    nodes = np.where(long, 4, counts + 1)
+    move = np.repeat(np.arange(len(a)), nodes)
+    first = np.cumsum(nodes) - nodes
+    rank = np.arange(len(move)) - first[move]
+    u = np.where(long[move], _LOBATTO_U[np.minimum(rank, 3)], rank / counts[move])
+    weight = np.where(long[move], (counts[move] + 1) * _LOBATTO_W[np.minimum(rank, 3)], 1.0)
+    points = a[move] + u[:, None] * (b[move] - a[move])
+    return points, move, np.sqrt(weight)
 
 
 def _end_tangents(pieces: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -79,40 +108,52 @@ def joint_turns(pieces: list[dict]) -> np.ndarray:
 def _chain(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
     """Joints ``(n + 1, 2)``, start tangents ``(n, 2)`` and curvatures ``(n,)`` of the G1
     chain of ``count`` pieces with parameters ``x = [θ0, J_1, ..., J_{n-1}]``."""
-    joints = np.concatenate([start[None], x[1:].reshape(count - 1, 2), end[None]])
-    tangents, curvatures = np.empty((count, 2)), np.empty(count)
-    t = np.array([math.cos(x[0]), math.sin(x[0])])
-    for k in range(count):
-        c = joints[k + 1] - joints[k]
-        cc = max(float(c @ c), 1e-300)
-        tangents[k], curvatures[k] = t, 2.0 * _cross(t, c) / cc
-        t = 2.0 * (t @ c) / cc * c - t                       # reflected in the chord
+    joints, chords, squares, _, theta = _chain_angles(x, start, end, count)
+    tangents = np.stack([np.cos(theta), np.sin(theta)], 1)
+    curvatures = 2.0 * (tangents[:, 0] * chords[:, 1] - tangents[:, 1] * chords[:, 0]) / squares
     return joints, tangents, curvatures
+
+
+def _chain_angles(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
+    """Joints ``(n + 1, 2)``, chords ``(n, 2)``, their squared lengths ``(n,)``, the signs
+    ``(−1)^k (n,)`` and the start tangents' angles ``θ_k (n,)`` of the chain of
+    :func:`_chain`.
+
+    Each piece's end tangent is its start tangent reflected in its chord (angle ``φ_k``):
+    ``θ_{k+1} = 2 φ_k − θ_k``, so ``(−1)^k θ_k = θ_0 − 2 Σ_{j<k} (−1)^j φ_j``, one
+    cumulative sum rather than a loop along the chain."""
+    joints = np.concatenate([start[None], x[1:].reshape(count - 1, 2), end[None]])
+    chords = joints[1:] - joints[:-1]
+    squares = np.maximum(chords[:, 0] * chords[:, 0] + chords[:, 1] * chords[:, 1], 1e-300)
+    sign = np.where(np.arange(count) % 2 == 0, 1.0, -1.0)
+    phi = np.arctan2(chords[:, 1], chords[:, 0])
+    theta = sign * (x[0] - 2.0 * np.concatenate([[0.0], np.cumsum(sign[:-1] * phi[:-1])]))
+    return joints, chords, squares, sign, theta
 
 
 def _chain_derivatives(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
     """:func:`_chain` with the derivatives of joints ``(n + 1, 2, m)``, tangents
-    ``(n, 2, m)`` and curvatures ``(n, m)`` with respect to the ``m = 2n − 1`` parameters,
-    carried forward along the chain (forward mode, one pass)."""
+    ``(n, 2, m)`` and curvatures ``(n, m)`` with respect to the ``m = 2n − 1`` parameters
+    (of the angles' cumulative sum, :func:`_chain_angles`)."""
     m = x.size
-    joints, tangents, curvatures = _chain(x, start, end, count)
+    joints, chords, squares, sign, theta = _chain_angles(x, start, end, count)
+    tangents = np.stack([np.cos(theta), np.sin(theta)], 1)
+    cross = tangents[:, 0] * chords[:, 1] - tangents[:, 1] * chords[:, 0]
+    curvatures = 2.0 * cross / squares
     d_joints = np.zeros((count + 1, 2, m))
-    for k in range(1, count):
-        d_joints[k, 0, 2 * k - 1] = d_joints[k, 1, 2 * k] = 1.0
-    d_tangents, d_curvatures = np.zeros((count, 2, m)), np.zeros((count, m))
-    dt = np.zeros((2, m))
-    dt[:, 0] = [-math.sin(x[0]), math.cos(x[0])]
-    for k in range(count):
-        t, c = tangents[k], joints[k + 1] - joints[k]
-        dc = d_joints[k + 1] - d_joints[k]
-        cc = max(float(c @ c), 1e-300)
-        dcc = 2.0 * c @ dc
-        d_tangents[k] = dt
-        d_cross = dt[0] * c[1] + t[0] * dc[1] - dt[1] * c[0] - t[1] * dc[0]
-        d_curvatures[k] = 2.0 * d_cross / cc - curvatures[k] * dcc / cc
-        along = float(t @ c) / cc
-        d_along = (c @ dt + t @ dc) / cc - along * dcc / cc
-        dt = 2.0 * (np.outer(c, d_along) + along * dc) - dt
+    inner = np.arange(1, count)
+    d_joints[inner, 0, 2 * inner - 1] = d_joints[inner, 1, 2 * inner] = 1.0
+    d_chords = d_joints[1:] - d_joints[:-1]                                       # (n, 2, m)
+    d_phi = (chords[:, 0, None] * d_chords[:, 1] - chords[:, 1, None] * d_chords[:, 0]) / squares[:, None]
+    d_sum = np.zeros((count, m))
+    d_sum[:, 0] = 1.0
+    d_sum[1:] -= 2.0 * np.cumsum(sign[:-1, None] * d_phi[:-1], 0)
+    d_theta = sign[:, None] * d_sum
+    d_tangents = np.stack([-tangents[:, 1, None] * d_theta, tangents[:, 0, None] * d_theta], 1)
+    d_cross = (d_tangents[:, 0] * chords[:, 1, None] + tangents[:, 0, None] * d_chords[:, 1]
+               - d_tangents[:, 1] * chords[:, 0, None] - tangents[:, 1, None] * d_chords[:, 0])
+    d_squares = 2.0 * (chords[:, 0, None] * d_chords[:, 0] + chords[:, 1, None] * d_chords[:, 1])
+    d_curvatures = (2.0 * d_cross - curvatures[:, None] * d_squares) / squares[:, None]
     return joints, tangents, curvatures, d_joints, d_tangents, d_curvatures
 
 
@@ -195,7 +236,9 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
     firsts = [p["first"] for p in pieces]
     lasts = [p["last"] for p in pieces]
     verts = pts[firsts[0]:lasts[-1] + 1]
-    samples, move = _edge_samples(verts, 2.0 * tol, edges=True)
+    samples, move, root_weight = _residual_nodes(verts, 2.0 * tol)
+    if closed:
+        root_weight = np.append(root_weight, 1.0)          # the seam's residual
     # Each sample belongs to the piece whose vertex range holds its move.
     owner = np.minimum(np.searchsorted(np.asarray(lasts), move + firsts[0], side="right"), count - 1)
     start, end = verts[0], verts[-1]
@@ -222,7 +265,7 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
             d = _distances(joints, tangents, curvatures, samples, owner) / tol
             if closed:
                 d = np.append(d, _SEAM / G1_JUMP * _cross(tangents[0], _end_tangent(joints, tangents)))
-            return d if power == 1 else np.sign(d) * np.abs(d) ** power
+            return root_weight * (d if power == 1 else np.sign(d) * np.abs(d) ** power)
         return f
 
     def jacobian(power):
@@ -239,13 +282,13 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
                 d = np.append(d, _SEAM / G1_JUMP * _cross(t0, t_end))
                 dd = np.vstack([dd, _SEAM / G1_JUMP * seam])
             dd = dd[:, free]
-            return dd if power == 1 else (power * np.abs(d) ** (power - 1))[:, None] * dd
+            return root_weight[:, None] * (dd if power == 1 else (power * np.abs(d) ** (power - 1))[:, None] * dd)
         return jac
     y, scale = x[free], scale[free]
     try:
         fitted = least_squares(residuals(1), y, jac=jacobian(1), x_scale=scale, method="lm",
                                xtol=1e-8, max_nfev=_EVALUATIONS * y.size)
-        y, worst = fitted.x, float(np.abs(fitted.fun).max(initial=0.0))
+        y, worst = fitted.x, float(np.abs(fitted.fun / root_weight).max(initial=0.0))
         if worst > _HOPELESS:
             return None
         if worst > 0.7:                  # least squares leave the most room to the minimax
