@@ -643,7 +643,6 @@ def test_the_chain_is_tangent_continuous_as_reflections_make_it():
 
 def test_smoothing_residual_nodes_weigh_each_move_as_its_samples():
     from evolution.fitting import _smooth
-    from evolution.fitting._weld import _edge_samples
 
     step = 0.05
     lengths = np.array([0.01, 0.03, 0.1, 0.15, 0.2, 1.0, 3.0])
@@ -654,13 +653,13 @@ def test_smoothing_residual_nodes_weigh_each_move_as_its_samples():
     counts = np.maximum(1, np.ceil(np.hypot(*np.diff(verts, axis=0).T) / step))
     weight = root_weight ** 2
     assert np.allclose(np.bincount(move, weight), counts + 1)
-    dense, on = _edge_samples(verts, step, edges=True)
     for k in range(len(lengths)):
         a, b = verts[k], verts[k + 1]
+        dense = a + np.linspace(0.0, 1.0, int(counts[k]) + 1)[:, None] * (b - a)      # samples step apart
         u = (points[move == k] - a) @ (b - a) / ((b - a) @ (b - a))
         assert np.allclose(a + u[:, None] * (b - a), points[move == k], atol=1e-12)     # on the move
         if counts[k] <= 3:
-            assert np.array_equal(points[move == k], dense[on == k])     # the samples themselves
+            assert np.allclose(points[move == k], dense, rtol=0, atol=1e-14)     # the samples themselves
         else:
             # Four nodes integrate a quintic along the move exactly ...
             assert math.isclose(weight[move == k] @ u ** 5 / (counts[k] + 1), 1 / 6, rel_tol=1e-12)
@@ -671,7 +670,44 @@ def test_smoothing_residual_nodes_weigh_each_move_as_its_samples():
             fine = np.linspace(0.0, 1.0, 100_001)
             integral = (counts[k] + 1) * square(a + fine[:, None] * (b - a)).mean()
             assert math.isclose(weight[move == k] @ square(points[move == k]), integral, rel_tol=1e-3)
-            assert math.isclose(square(dense[on == k]).sum(), integral, rel_tol=2 / (counts[k] + 1))
+            assert math.isclose(square(dense).sum(), integral, rel_tol=2 / (counts[k] + 1))
+
+
+def test_chains_measured_together_are_measured_as_each_alone():
+    # Welds of real paths, some moved past the tolerance and past twice it, two on top of
+    # each other (their samples meet, and must not count for each other), one of a single
+    # vertex: together, each gets the bounds it gets alone, exactly.
+    from evolution.fitting import deviations_both_ways
+
+    chains = []
+    for name, shift in [("small_feature_lobe.csv", 0.0), ("small_feature_lobe.csv", 0.9),
+                        ("gap_fill_a.csv", 2.4), ("many_corners.csv", 0.3), ("zigzag_hairpins.csv", 1.3)]:
+        pts = _csv(name)[:, :2]
+        offset = np.array([shift * TOL, 0.0])
+        moved = [dict(p, start=p["start"] + offset, end=p["end"] + offset,
+                      **({"centre": p["centre"] + offset} if p["kind"] == "arc" else {}))
+                 for p in weld_polyline(pts, TOL)]
+        chains.append((moved, pts))
+    chains.append(([dict(kind="line", start=np.array([0.0, 0.0]), end=np.array([0.01, 0.0]))], np.zeros((1, 2))))
+    together = deviations_both_ways(chains, TOL)
+    assert together == [deviation_both_ways(pieces, pts, TOL) for pieces, pts in chains]
+    assert math.isinf(together[2][0]) or together[2][0] > 2 * TOL
+
+
+def test_welds_smoothed_together_are_smoothed_as_each_alone():
+    paths = [_csv(name)[:, :2] for name in ("small_feature_lobe.csv", "many_corners.csv", "zigzag_hairpins.csv")]
+    paths.append(_g1_chain_samples())
+    welds = [(weld_polyline(pts, TOL), pts) for pts in paths]
+    closed = [False, False, False, False]
+    together = evolution.fitting.smooth_joints_many(welds, TOL, closed=closed)
+    for (weld, pts), smooth in zip(welds, together):
+        alone = evolution.fitting.smooth_joints(weld, pts, TOL)
+        assert len(alone) == len(smooth)
+        for p, q in zip(alone, smooth):
+            assert p["kind"] == q["kind"] and p["first"] == q["first"] and p["last"] == q["last"]
+            np.testing.assert_array_equal(p["end"], q["end"])
+            assert p.get("deviation") == q.get("deviation")
+    assert any(s is not w for (weld, _), smooth in zip(welds, together) for s, w in zip(smooth, weld))
 
 
 def test_weld_gcode_counts_the_joints_left_kinked():

@@ -24,15 +24,15 @@ line's distance ``−q·n`` where κ = 0, so arcs pass into lines without a spec
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from ._runs import CORNER_ANGLE
-from ._weld import _cross, _piece_arrays, deviation_both_ways, limit_broken
+from ._weld import _cross, _piece_arrays, deviations_both_ways, limit_broken
 
-__all__ = ["G1_JUMP", "joint_turns", "smooth_joints"]
+__all__ = ["G1_JUMP", "joint_turns", "smooth_joints", "smooth_joints_many"]
 
 #: The tangent jump (radians) below which a joint counts as G1.
 G1_JUMP = 1e-3
@@ -228,7 +228,8 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
                     chord_error: Callable | None, closed: bool = False,
                     pinned: frozenset = frozenset()) -> list[dict] | None:
     """A G1 chain of as many pieces as ``pieces`` (a stretch of a weld of ``pts``, with
-    ``first``/``last`` vertex indices), within ``tol`` both ways, or None; ``closed``: the
+    ``first``/``last`` vertex indices) that keeps to the limits, or None, not yet measured
+    both ways (:func:`_measured`, for many chains together); ``closed``: the
     stretch is a whole loop, G1 through its seam as well (the sine of the seam's turn a
     residual that weighs ``_SEAM`` as much as a point ``tol`` off); inner joints at the
     ``pinned`` vertices stay there (only their tangent is free)."""
@@ -310,12 +311,22 @@ def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius:
              for p in chain]
     if limit_broken(chain, tol, max_radius, chord_error):
         return None
-    deviation = max(deviation_both_ways(chain, verts, tol))
-    if not deviation <= tol:
-        return None
-    for p in chain:
-        p["deviation"] = deviation
     return chain
+
+
+def _measured(chains: list, pts: list, tol: float) -> list:
+    """Each chain (of :func:`_smooth_stretch`, or None) of the polyline ``pts[k]``, its
+    pieces given their ``deviation`` both ways, or None where it passes ``tol``: all
+    measured together (:func:`deviations_both_ways`)."""
+    tried = [k for k, chain in enumerate(chains) if chain is not None]
+    bounds = deviations_both_ways([(chains[k], pts[k][chains[k][0]["first"]:chains[k][-1]["last"] + 1])
+                                   for k in tried], tol)
+    out = [None] * len(chains)
+    for k, bound in zip(tried, bounds):
+        deviation = max(bound)
+        if deviation <= tol:
+            out[k] = [dict(p, deviation=deviation) for p in chains[k]]
+    return out
 
 
 def corner_cuts(turns: np.ndarray, corner_angle: float = CORNER_ANGLE) -> list[int]:
@@ -347,33 +358,67 @@ def smooth_joints(pieces: list[dict], points, tol: float, *, corner_angle: float
         As many pieces, each with ``first``, ``last`` and ``deviation`` (its stretch's,
         both ways); those of a stretch that could not be smoothed are the weld's own.
     """
-    pts = np.asarray(points, dtype=np.float64)
-    if len(pieces) < 2:
-        return list(pieces)
-    pinned = frozenset(int(v) for v in pinned)
-    turns = joint_turns(pieces)
-    if closed and not pinned:
-        seam = joint_turns([pieces[-1], pieces[0]])[0]
-        if (turns <= corner_angle).all() and seam <= corner_angle and \
-                (np.append(turns, seam) >= G1_JUMP / 2).any():
-            loop = _smooth_stretch(pieces, pts, tol, max_radius, chord_error, closed=True)
-            if loop is not None:
-                return loop
-    cuts = corner_cuts(turns, corner_angle)
-    out = []
-    while cuts[1:]:
-        a, b = cuts[0], cuts[1]
-        inner = turns[a:b - 1]
-        smooth = None
-        # Joints above half of G1_JUMP are smoothed too: written to a file's digits, a
-        # joint's tangents move by up to about 0.0007 mm / radius, and one just under
-        # G1_JUMP would come out over it.
-        if b - a >= 2 and (inner >= G1_JUMP / 2).any():
-            smooth = _smooth_stretch(pieces[a:b], pts, tol, max_radius, chord_error, pinned=pinned)
+    return smooth_joints_many([(pieces, points)], tol, corner_angle=corner_angle, max_radius=max_radius,
+                              chord_error=chord_error, closed=[closed], pinned=[pinned])[0]
+
+
+def smooth_joints_many(welds: Sequence[tuple], tol: float, *, corner_angle: float = CORNER_ANGLE,
+                       max_radius: float = math.inf, chord_error: Callable | None = None,
+                       closed: Sequence[bool] | None = None, pinned: Sequence | None = None) -> list[list[dict]]:
+    """:func:`smooth_joints` of each of many welds ``[(pieces, points (M_k, 2)), ...]``
+    (``closed[k]``, ``pinned[k]`` each weld's), each the same as alone: every stretch's
+    chain is fitted on its own, and the chains of all welds tried in a round are measured
+    both ways together (a stretch is small, and its check's fixed cost was most of it)."""
+    closed = [False] * len(welds) if closed is None else list(closed)
+    pinned = [()] * len(welds) if pinned is None else list(pinned)
+    limits = dict(max_radius=max_radius, chord_error=chord_error)
+    pts = [np.asarray(points, dtype=np.float64) for _, points in welds]
+    pieces = [list(p) for p, _ in welds]
+    pinned = [frozenset(int(v) for v in vertices) for vertices in pinned]
+    turns = [joint_turns(p) for p in pieces]
+    out: list = [None] * len(welds)
+    for k in range(len(welds)):
+        if len(pieces[k]) < 2:
+            out[k] = pieces[k]
+    # A loop without corners is tried G1 through its seam first, as one stretch.
+    loops = []
+    for k in range(len(welds)):
+        if out[k] is None and closed[k] and not pinned[k]:
+            seam = joint_turns([pieces[k][-1], pieces[k][0]])[0]
+            if (turns[k] <= corner_angle).all() and seam <= corner_angle and \
+                    (np.append(turns[k], seam) >= G1_JUMP / 2).any():
+                loops.append(k)
+    for k, loop in zip(loops, _measured([_smooth_stretch(pieces[k], pts[k], tol, closed=True, **limits)
+                                         for k in loops], [pts[k] for k in loops], tol)):
+        out[k] = loop
+    # Then each stretch between corners; where one cannot be smoothed, the joint that turns
+    # most is kept as it is and the two sides are tried (in the next round).
+    done: list = [{} for _ in welds]                 # done[weld][a]: the pieces of a .. b - 1
+    pending = []
+    for k in range(len(welds)):
+        if out[k] is None:
+            cuts = corner_cuts(turns[k], corner_angle)
+            pending += [(k, a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+    while pending:
+        tried = []
+        for k, a, b in pending:
+            # Joints above half of G1_JUMP are smoothed too: written to a file's digits, a
+            # joint's tangents move by up to about 0.0007 mm / radius, and one just under
+            # G1_JUMP would come out over it.
+            if b - a >= 2 and (turns[k][a:b - 1] >= G1_JUMP / 2).any():
+                tried.append((k, a, b))
+            else:
+                done[k][a] = pieces[k][a:b]
+        chains = _measured([_smooth_stretch(pieces[k][a:b], pts[k], tol, pinned=pinned[k], **limits)
+                            for k, a, b in tried], [pts[k] for k, _, _ in tried], tol)
+        pending = []
+        for (k, a, b), smooth in zip(tried, chains):
             if smooth is None and b - a >= 3:
-                # Keep the joint that turns most as it is and try the two sides.
-                cuts.insert(1, a + 1 + int(np.argmax(inner)))
-                continue
-        out.extend(smooth or pieces[a:b])
-        cuts.pop(0)
+                cut = a + 1 + int(np.argmax(turns[k][a:b - 1]))
+                pending += [(k, a, cut), (k, cut, b)]
+            else:
+                done[k][a] = smooth or pieces[k][a:b]
+    for k in range(len(welds)):
+        if out[k] is None:
+            out[k] = [p for a in sorted(done[k]) for p in done[k][a]]
     return out

@@ -50,7 +50,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-__all__ = ["deviation_both_ways", "limit_broken", "sample_pieces", "weld_polyline", "weld_polylines"]
+__all__ = ["deviation_both_ways", "deviations_both_ways", "limit_broken", "sample_pieces", "weld_polyline", "weld_polylines"]
 
 #: Arcs within this angle of a semicircle are not tried (their circles are centred on the
 #: chord, where the family's parameter λ runs off to infinity); two pieces make them.
@@ -676,18 +676,6 @@ def sample_pieces(pieces: Sequence[dict], step: float) -> tuple[np.ndarray, floa
     return samples, sagitta
 
 
-def _edge_samples(verts: np.ndarray, step: float, edges: bool = False):
-    """Points ``(S, 2)`` along the polyline's edges, ends included, at most ``step`` apart;
-    with ``edges``, also the index ``(S,)`` of the edge each lies on."""
-    a, b = verts[:-1], verts[1:]
-    counts = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / step)).astype(np.int64)
-    which = np.repeat(np.arange(len(a)), counts + 1)
-    u = (np.arange(which.shape[0]) - np.repeat(np.cumsum(counts + 1) - (counts + 1), counts + 1)) \
-        / np.repeat(counts, counts + 1)
-    samples = a[which] + u[:, None] * (b[which] - a[which])
-    return (samples, which) if edges else samples
-
-
 def limit_broken(pieces: Sequence[dict], tol: float, max_radius: float = math.inf,
                  chord_error: Callable | None = None) -> str:
     """Which firmware limit an arc among ``pieces`` breaks (``"radius beyond max_radius"``,
@@ -728,17 +716,38 @@ def deviation_both_ways(pieces: Sequence[dict], vertices, tol: float) -> tuple[f
     where the truth does (but for the last ``tol / 64``) and is within ``tol / 4`` of it
     there, and within ``tol / 32`` of the truth where it passes the tolerance.
     """
-    verts = _np(vertices)
-    if len(verts) < 2:
-        chain, sagitta = sample_pieces(pieces, tol / 32)
-        return float(np.hypot(*(chain - verts[0]).T).max()) + sagitta + tol / 32, 0.0
-    arrays = _piece_arrays(pieces)
-    moves = _line_arrays(verts[:-1], verts[1:])
+    return deviations_both_ways([(pieces, vertices)], tol)[0]
+
+
+def deviations_both_ways(chains: Sequence[tuple], tol: float) -> list[tuple[float, float]]:
+    """:func:`deviation_both_ways` of each of many ``(pieces, vertices)``, measured
+    together: every branch-and-bound level one array program for all of them (each a
+    small stretch of a tool path, whose own program's fixed cost was most of its check),
+    each pair's bounds what it gets alone."""
+    out: list = [None] * len(chains)
+    several = []
+    for g, (pieces, vertices) in enumerate(chains):
+        verts = _np(vertices)
+        if len(verts) < 2:
+            chain, sagitta = sample_pieces(pieces, tol / 32)
+            out[g] = (float(np.hypot(*(chain - verts[0]).T).max()) + sagitta + tol / 32, 0.0)
+        else:
+            several.append((g, list(pieces), verts))
+    if not several:
+        return out
+    arrays = _piece_arrays([p for _, pieces, _ in several for p in pieces])
+    piece_group = np.repeat(np.arange(len(several)), [len(pieces) for _, pieces, _ in several])
+    moves = _line_arrays(np.concatenate([verts[:-1] for _, _, verts in several]),
+                         np.concatenate([verts[1:] for _, _, verts in several]))
+    move_group = np.repeat(np.arange(len(several)), [len(verts) - 1 for _, _, verts in several])
     step = 4 * tol
     chain, _, on_piece, _ = _sampled(arrays, step)
-    line, on_edge = _edge_samples(verts, step, edges=True)
-    return (_farthest(moves, arrays, cKDTree(chain), on_piece, step, tol),
-            _farthest(arrays, moves, cKDTree(line), on_edge, step, tol))
+    line, _, on_move, _ = _sampled(moves, step)
+    to_pieces = _farthest(moves, arrays, cKDTree(chain), on_piece, step, tol, move_group, piece_group)
+    to_moves = _farthest(arrays, moves, cKDTree(line), on_move, step, tol, piece_group, move_group)
+    for n, (g, _, _) in enumerate(several):
+        out[g] = (float(to_pieces[n]), float(to_moves[n]))
+    return out
 
 
 def _line_arrays(a: np.ndarray, b: np.ndarray) -> dict:
@@ -748,47 +757,60 @@ def _line_arrays(a: np.ndarray, b: np.ndarray) -> dict:
                 sense=np.ones(n), arc=np.zeros(n, bool), length=np.hypot(*(b - a).T), angle=np.zeros(n))
 
 
-def _farthest(side: dict, other: dict, tree, owner: np.ndarray, step: float, tol: float) -> float:
-    """An upper bound of the largest distance of the elements ``side`` (:func:`_piece_arrays`)
-    from the elements ``other``, or ``inf`` where a part's middle lies beyond ``2 tol``
-    of them; ``tree``: samples of ``other``, at most ``step`` apart along each, of the
-    elements ``owner``."""
+def _farthest(side: dict, other: dict, tree, owner: np.ndarray, step: float, tol: float,
+              side_group: np.ndarray, other_group: np.ndarray) -> np.ndarray:
+    """Upper bounds ``(G,)`` of the largest distance of the elements ``side``
+    (:func:`_piece_arrays`) of each group from the elements ``other`` of the same group
+    (``side_group``, ``other_group``: each element's, ``0 .. G − 1``), ``inf`` where a
+    part's middle lies beyond ``2 tol`` of them; ``tree``: samples of ``other``, at most
+    ``step`` apart along each, of the elements ``owner``."""
+    groups = int(max(side_group.max(initial=-1), other_group.max(initial=-1))) + 1
     element = np.arange(len(side["length"]))
     lo, hi = np.zeros(len(element)), np.ones(len(element))
     # The nearest point of every element within 2 tol has a sample within step / 2 of it.
     reach = 2.0 * tol + 0.5 * step
-    found = bound = 0.0
+    found, bound, missed = np.zeros(groups), np.zeros(groups), np.zeros(groups, bool)
     while len(element):
         middle = 0.5 * (lo + hi)
-        gap, nearest = _nearest_element(_points_at(side, element, middle), tree, owner, other, reach)
-        if not gap.max() <= 2.0 * tol:
-            return math.inf
-        found = max(found, float(gap.max()))
+        group = side_group[element]
+        gap, nearest = _nearest_element(_points_at(side, element, middle), tree, owner, other, reach,
+                                        group, other_group)
+        far = ~(gap <= 2.0 * tol)
+        if far.any():
+            missed[group[far]] = True
+            keep = ~missed[group]
+            element, lo, hi, gap, nearest, group = (v[keep] for v in (element, lo, hi, gap, nearest, group))
+        np.maximum.at(found, group, gap)
         half = 0.5 * (hi - lo) * side["length"][element]
         upper = np.minimum(gap + half, _part_bounds(side, element, lo, hi, other, nearest))
         # Within tol a part's bound must stay there and near the largest distance found;
         # past it, the side misses, and only the bound's tightness is left.
-        loose = (upper > tol) | (upper > found + tol / 4) if found <= tol else upper > found + tol / 32
+        most = found[group]
+        loose = np.where(most <= tol, (upper > tol) | (upper > most + tol / 4), upper > most + tol / 32)
         split = loose & (half > tol / 64)
-        bound = max(bound, float(upper[~split].max(initial=0.0)))
+        np.maximum.at(bound, group[~split], upper[~split])
         # Each part that is split is cut in _PIECES_PER_SPLIT: a few levels reach a vertex.
         element, lo, hi = element[split], lo[split], hi[split]
         cuts = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, _PIECES_PER_SPLIT + 1)[None]
         element, lo, hi = element.repeat(_PIECES_PER_SPLIT), cuts[:, :-1].ravel(), cuts[:, 1:].ravel()
+    bound[missed] = math.inf
     return bound
 
 
-def _nearest_element(points: np.ndarray, tree, owner: np.ndarray, other: dict, reach: float):
-    """The distance ``(N,)`` of each point ``(N, 2)`` from the nearest of the elements
-    ``other`` that own a sample of ``tree`` within ``reach`` of it (``inf`` where none
-    does), and which element that is ``(N,)``."""
+def _nearest_element(points: np.ndarray, tree, owner: np.ndarray, other: dict, reach: float,
+                     group: np.ndarray, other_group: np.ndarray):
+    """The distance ``(N,)`` of each point ``(N, 2)`` (of ``group (N,)``) from the nearest
+    of the elements ``other`` of its group that own a sample of ``tree`` within ``reach``
+    of it (``inf`` where none does), and which element that is ``(N,)``."""
     pairs = cKDTree(points).sparse_distance_matrix(tree, reach, output_type="ndarray")
     out, which = np.full(len(points), np.inf), np.zeros(len(points), np.int64)
-    if not len(pairs):
+    elements = owner[pairs["j"]]
+    same = group[pairs["i"]] == other_group[elements]
+    if not same.any():
         return out, which
-    elements = int(owner.max()) + 1
-    key = np.unique(pairs["i"] * elements + owner[pairs["j"]])
-    point, element = key // elements, key % elements
+    count = len(other_group)
+    key = np.unique(pairs["i"][same] * count + elements[same])
+    point, element = key // count, key % count
     distance = _to_pieces(points[point], other, element)
     order = np.lexsort((distance, point))
     first = order[np.unique(point[order], return_index=True)[1]]

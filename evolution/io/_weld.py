@@ -43,8 +43,8 @@ import torch
 
 from ..engine._data import densify
 from ..fitting._runs import CORNER_ANGLE
-from ..fitting._smooth import G1_JUMP, corner_cuts, joint_turns, smooth_joints
-from ..fitting._weld import _piece_arrays, deviation_both_ways, limit_broken, weld_polylines
+from ..fitting._smooth import G1_JUMP, corner_cuts, joint_turns, smooth_joints_many
+from ..fitting._weld import _piece_arrays, deviation_both_ways, deviations_both_ways, limit_broken, weld_polylines
 from ._gcode_read import GcodeProgram, _read, read_gcode
 from ._gcode_write import _split_piece, _started_at, write_gcode
 from ._many import _batches, fit_many
@@ -428,13 +428,15 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         # Where the G0 weld has pieces, only its kinked stretches (between corners) are
         # fitted, each on its own vertices: the fits are small, and a stretch's G1 fit
         # that holds it replaces its G0 pieces wherever it needs no more of them.  A loop
-        # is fitted closed as a whole as well.
+        # is fitted closed as a whole as well, unless its seam is a corner: there a closed
+        # fit is cut as the open one is, and it cost as much as all its stretches' fits
+        # (the brace print's loops of 20 pieces, 1 s each, for the same pieces).
         wanted = [i for i, pts in enumerate(vertices) if len(pts) > 3 and g0[i] is not None and
                   _kinks(g0[i], loops[i]) > 0]
         jobs = []                                   # (path, closed, vertex range or None)
         for i in wanted:
             jobs += [(i, False, span) for span in _kinked_stretches(g0[i])]
-            if loops[i]:
+            if loops[i] and joint_turns([g0[i][-1], g0[i][0]])[0] <= CORNER_ANGLE:
                 jobs.append((i, True, None))
         if jobs:
             sets = [densify(torch.from_numpy(vertices[i] if span is None else vertices[i][span[2]:span[3] + 1]),
@@ -529,13 +531,13 @@ def _weld_g0(paths: list, *, tol: float, line_tol: float | None, moves: list, lo
     each None where it would not replace its ``moves[k]`` lines by fewer; a module
     function, so that worker processes can run it."""
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
-    out = []
     welds = weld_polylines(paths, tol, max_radius=max_radius, chord_error=chord_error, line_tol=line_tol)
-    for points, pieces, lines, closed in zip(paths, welds, moves, loop):
-        if len(pieces) < lines:
-            pieces = smooth_joints(pieces, points, tol, max_radius=max_radius, chord_error=chord_error,
-                                   closed=closed)
-        out.append(pieces if len(pieces) < lines else None)
+    shorter = [k for k, (pieces, lines) in enumerate(zip(welds, moves)) if len(pieces) < lines]
+    out: list = [None] * len(paths)
+    for k, pieces in zip(shorter, smooth_joints_many([(welds[k], paths[k]) for k in shorter], tol,
+                                                      max_radius=max_radius, chord_error=chord_error,
+                                                      closed=[loop[k] for k in shorter])):
+        out[k] = pieces
     return out
 
 
@@ -619,24 +621,25 @@ def _smooth_joined(points: np.ndarray, *, pieces: list, pinned: list, tol: float
     pinned = set(pinned)
     turns = joint_turns(pieces)
     cuts = corner_cuts(turns)
+    # Only the stretches (between corners) that hold a kinked joint between paths: the
+    # welds' own stretches were smoothed where they could be.
+    stretches = [(a, b) for a, b in zip(cuts[:-1], cuts[1:])
+                 if any(pieces[k]["last"] in pinned and G1_JUMP / 2 <= turns[k] <= CORNER_ANGLE
+                        for k in range(a, b - 1))]
+    smoothed = dict(zip(stretches, smooth_joints_many([(pieces[a:b], points) for a, b in stretches], tol,
+                                                      max_radius=max_radius, chord_error=chord_error,
+                                                      pinned=[pinned] * len(stretches))))
     out = []
     for a, b in zip(cuts[:-1], cuts[1:]):
-        # Only the stretches (between corners) that hold a kinked joint between paths:
-        # the welds' own stretches were smoothed where they could be.
-        if any(pieces[k]["last"] in pinned and G1_JUMP / 2 <= turns[k] <= CORNER_ANGLE for k in range(a, b - 1)):
-            smooth = smooth_joints(pieces[a:b], points, tol, max_radius=max_radius, pinned=pinned,
-                                   chord_error=chord_error)
-            out += [dict(p, changed=p is not q) for p, q in zip(smooth, pieces[a:b])]
-        else:
-            out += [dict(p, changed=False) for p in pieces[a:b]]
+        smooth = smoothed.get((a, b), pieces[a:b])
+        out += [dict(p, changed=p is not q) for p, q in zip(smooth, pieces[a:b])]
     ends = [0, *sorted(pinned), len(points) - 1]
-    measured = []
-    for lo, hi, own in zip(ends[:-1], ends[1:], _each_paths(out, ends)):
-        if any(p["changed"] for p in own):
-            deviation = max(deviation_both_ways(own, points[lo:hi + 1], tol))
-            own = [dict(p, deviation=deviation) for p in own]
-        measured += own
-    return measured
+    own = _each_paths(out, ends)
+    changed = [k for k, part in enumerate(own) if any(p["changed"] for p in part)]
+    for k, bound in zip(changed, deviations_both_ways([(own[k], points[ends[k]:ends[k + 1] + 1]) for k in changed],
+                                                      tol)):
+        own[k] = [dict(p, deviation=max(bound)) for p in own[k]]
+    return [p for part in own for p in part]
 
 
 def _each_paths(pieces: list[dict], offsets) -> list[list[dict]]:
