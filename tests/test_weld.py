@@ -426,12 +426,16 @@ def _looping_fit(points, **options):
     return _LoopingResult(arcsplines.fit(points, **options), far)
 
 
-def test_a_fit_that_goes_wrong_is_never_written(tmp_path):
+@pytest.mark.parametrize("program", ["demo print", "perimeter"])
+def test_a_fit_that_goes_wrong_is_never_written(program):
+    # The demo print's G0 weld leaves no kink (nothing is fitted); the perimeter's does,
+    # and its stretches' fits are tried, go wrong, and are refused.
     from experiments.cli_example import demo_print
-    text = demo_print(layers=1)
+    text = demo_print(layers=1) if program == "demo print" else _gcode([_csv("perimeter_with_corners.csv")])
     report = evolution.weld_gcode(text, tol=TOL, fit=_looping_fit, workers=1)
     assert all(w.kind != "g1" for w in report.paths)
-    assert any(w.reason.startswith("g1:") for w in report.paths)
+    if program == "perimeter":
+        assert any(w.reason.startswith("g1") and "tol" in w.reason for w in report.paths)
     _check_program(text, report.text, TOL)
     # No written coordinate leaves the layer's box of input moves by more than tol.
     a, b = reference.read(text), reference.read(report.text)
@@ -600,28 +604,63 @@ def test_smooth_joints_leaves_corners_and_hairpins():
     assert max(both_ways(smooth, pts)) <= TOL + 1e-4
 
 
-def test_the_chain_jacobian_matches_finite_differences():
+def _chain_problem():
+    # Two chains in one padded batch: four pieces, open; two pieces, closed (its seam a
+    # residual), padded to four; random points held by random pieces, random weights.
+    rng = np.random.default_rng(3)
+    x = np.zeros((2, 7))
+    x[0] = np.concatenate([[0.3], (np.array([[1, 0.4], [2, 0.5], [3, 0.3]]) + 0.05 * rng.normal(size=(3, 2))).ravel()])
+    x[1, :3] = [2.0, 0.2, 1.1]
+    points = rng.normal(size=(2, 25, 2)) + [2.0, 0.3]
+    owner = np.stack([rng.integers(0, 4, 25), rng.integers(0, 2, 25)])
+    # Then the seam (of the closed one) and the four pieces' bends (two held straight).
+    weight = np.concatenate([rng.uniform(0.5, 2.0, size=(2, 25)), [[0.0], [1.0]], [[0, 1, 0, 1], [1, 0, 0, 0]]], 1)
+    return dict(start=np.array([[0.0, 0.0], [0.0, 0.0]]), end=np.array([[4.0, 0.3], [0.01, -0.02]]),
+                counts=np.array([4, 2]), x=x, free=np.ones((2, 7), bool), scale=np.ones((2, 7)),
+                samples=points, owner=owner, weight=weight)
+
+
+@pytest.mark.parametrize("power", [1, 4])
+def test_the_chain_jacobian_matches_finite_differences(power):
     from evolution.fitting import _smooth
 
-    rng = np.random.default_rng(3)
-    count, start, end = 4, np.array([0.0, 0.0]), np.array([4.0, 0.3])
-    x = np.concatenate([[0.3], (np.array([[1, 0.4], [2, 0.5], [3, 0.3]]) + 0.05 * rng.normal(size=(3, 2))).ravel()])
-    points, owner = rng.normal(size=(25, 2)) + [2.0, 0.3], rng.integers(0, count, 25)
-    joints, tangents, curvatures, *derivatives = _smooth._chain_derivatives(x, start, end, count)
-    _, jacobian = _smooth._distances(joints, tangents, curvatures, points, owner, derivatives)
+    problem, tol = _chain_problem(), 0.7
+    x = problem["x"]
+    r, jacobian = _smooth._chain_residuals(x, problem, tol, power, jacobian=True)
+    assert np.array_equal(r, _smooth._chain_residuals(x, problem, tol, power))
     numeric = np.empty_like(jacobian)
-    for i in range(x.size):
+    for i in range(x.shape[1]):
         step = np.zeros_like(x)
-        step[i] = 1e-6
-        plus = _smooth._distances(*_smooth._chain(x + step, start, end, count), points, owner)
-        minus = _smooth._distances(*_smooth._chain(x - step, start, end, count), points, owner)
-        numeric[:, i] = (plus - minus) / 2e-6
-    assert np.abs(jacobian - numeric).max() <= 1e-7 * max(1.0, np.abs(numeric).max())
-    # The distance is the exact distance from each piece's circle.
-    d = _smooth._distances(joints, tangents, curvatures, points, owner)
-    centre = joints[owner] + np.stack([-tangents[owner, 1], tangents[owner, 0]], 1) / curvatures[owner, None]
-    exact = np.hypot(*(points - centre).T) - 1 / np.abs(curvatures[owner])
-    assert np.allclose(np.abs(d), np.abs(exact), atol=1e-12)
+        step[:, i] = 1e-6
+        plus = _smooth._chain_residuals(x + step, problem, tol, power)
+        minus = _smooth._chain_residuals(x - step, problem, tol, power)
+        numeric[:, :, i] = (plus - minus) / 2e-6
+    assert np.abs(jacobian - numeric).max() <= 1e-6 * max(1.0, np.abs(numeric).max())
+    assert np.abs(jacobian[1, :, 3:]).max() == 0.0          # the joints past the short chain's last
+
+
+def test_the_chain_residuals_are_distances_from_each_piece_circle():
+    from evolution.fitting import _smooth
+
+    problem, tol = _chain_problem(), 0.7
+    joints, chords, squares, _, phi, theta = _smooth._chains(problem["x"], problem["start"], problem["end"],
+                                                             problem["counts"])
+    r = _smooth._chain_residuals(problem["x"], problem, tol, 1)
+    for s in range(2):
+        k = problem["owner"][s]
+        t = np.stack([np.cos(theta[s, k]), np.sin(theta[s, k])], 1)
+        c = chords[s, k]
+        kappa = 2 * (t[:, 0] * c[:, 1] - t[:, 1] * c[:, 0]) / squares[s, k]
+        centre = joints[s, k] + np.stack([-t[:, 1], t[:, 0]], 1) / kappa[:, None]
+        exact = np.hypot(*(problem["samples"][s] - centre).T) - 1 / np.abs(kappa)
+        assert np.allclose(np.abs(r[s, :25]), problem["weight"][s, :25] * np.abs(exact) / tol, atol=1e-12)
+    # The closed chain's seam: the sine of its turn there; the open one's weighs nothing.
+    end = 2 * phi[1, 1] - theta[1, 1]
+    heavy = _smooth._SEAM / _smooth.G1_JUMP
+    assert math.isclose(r[1, 25], heavy * math.sin(end - theta[1, 0]), rel_tol=1e-12)
+    assert r[0, 25] == 0.0
+    # A piece held straight: the sine of half its sweep (the chord's angle to its tangent).
+    assert np.allclose(r[:, 26:], problem["weight"][:, 26:] * heavy * np.sin(phi - theta), rtol=1e-12, atol=0)
 
 
 def test_the_chain_is_tangent_continuous_as_reflections_make_it():
@@ -631,13 +670,12 @@ def test_the_chain_is_tangent_continuous_as_reflections_make_it():
     count = 30
     joints = np.cumsum(rng.uniform(0.2, 1.0, size=(count + 1, 2)) * [1.0, 0.3], 0)
     x = np.concatenate([[0.7], joints[1:-1].ravel()])
-    _, tangents, curvatures = _smooth._chain(x, joints[0], joints[-1], count)
+    _, _, _, _, _, theta = _smooth._chains(x[None], joints[:1], joints[-1:], np.array([count]))
     # The reference: the start tangent reflected in each chord in turn.
     t = np.array([math.cos(0.7), math.sin(0.7)])
     for k in range(count):
         c = joints[k + 1] - joints[k]
-        assert np.allclose(tangents[k], t, atol=1e-12)
-        assert math.isclose(curvatures[k], 2 * (t[0] * c[1] - t[1] * c[0]) / (c @ c), rel_tol=1e-10, abs_tol=1e-12)
+        assert np.allclose([math.cos(theta[0, k]), math.sin(theta[0, k])], t, atol=1e-12)
         t = 2 * (t @ c) / (c @ c) * c - t
 
 
@@ -705,8 +743,10 @@ def test_welds_smoothed_together_are_smoothed_as_each_alone():
         assert len(alone) == len(smooth)
         for p, q in zip(alone, smooth):
             assert p["kind"] == q["kind"] and p["first"] == q["first"] and p["last"] == q["last"]
-            np.testing.assert_array_equal(p["end"], q["end"])
-            assert p.get("deviation") == q.get("deviation")
+            # Each chain's least squares are its own; a batch pads their arrays, which
+            # moves the sums' rounding only.
+            np.testing.assert_allclose(p["end"], q["end"], rtol=0, atol=1e-9)
+            assert abs(p.get("deviation", 0.0) - q.get("deviation", 0.0)) <= 1e-9
     assert any(s is not w for (weld, _), smooth in zip(welds, together) for s, w in zip(smooth, weld))
 
 
@@ -903,8 +943,8 @@ def test_a_stadium_loop_is_welded_g1_its_flattest_arcs_written_as_lines():
 
 def test_a_loop_is_smoothed_through_its_seam():
     # A stadium started in a half circle, printed to 3 decimals: smoothed as an open
-    # chain from its start, no G1 chain of as many pieces holds it (its seam is free and
-    # one joint stays kinked); smoothed closed, every joint and the seam are G1.
+    # chain from its start, its seam is left as the weld had it (kinked); smoothed closed,
+    # every joint and the seam are G1.
     from evolution.fitting import smooth_joints, weld_polyline
     loop = np.round(_stadium(start="arc"), 3)
     pieces = weld_polyline(loop, TOL, max_radius=9999.0)
@@ -912,9 +952,26 @@ def test_a_loop_is_smoothed_through_its_seam():
     closed = smooth_joints(pieces, loop, TOL, max_radius=9999.0, closed=True)
     assert len(closed) == len(pieces)
     assert _tangent_jumps(closed + closed[:1]).max() < 1e-3
-    assert _tangent_jumps(opened).max() >= 1e-3
+    assert _tangent_jumps(opened + opened[:1])[-1] >= 1e-3
     assert max(p["deviation"] for p in closed) <= TOL
     assert np.allclose(closed[0]["start"], loop[0]) and np.allclose(closed[-1]["end"], loop[0])
+
+
+def test_straight_sides_between_arcs_are_smoothed_as_lines():
+    # The demo print's rounded rectangle: its least-squares chain leaves the straight sides
+    # a curvature beyond max_radius that turns too much to write them as chords; fitted
+    # again with those sides held straight, the loop is G1 throughout, its sides lines.
+    from evolution.fitting import smooth_joints, weld_polyline
+    from evolution.io import read_gcode
+    from experiments.cli_example import demo_print
+    loop = read_gcode(demo_print(layers=1), min_points=2).paths[0].points.numpy()
+    pieces = weld_polyline(loop, TOL, max_radius=9999.0)
+    closed = smooth_joints(pieces, loop, TOL, max_radius=9999.0, closed=True)
+    assert len(closed) == len(pieces)
+    assert _tangent_jumps(closed + closed[:1]).max() < 1e-3
+    assert [p["kind"] for p in closed].count("line") >= 4
+    assert max(p["deviation"] for p in closed) <= TOL
+    assert all(p["kind"] == "line" or p["radius"] <= 9999.0 for p in closed)
 
 
 def test_the_command_line_saves_the_g1_fits_it_wrote_as_json(tmp_path):

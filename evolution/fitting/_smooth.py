@@ -27,7 +27,6 @@ import math
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ._runs import CORNER_ANGLE
 from ._weld import _cross, _piece_arrays, deviations_both_ways, limit_broken
@@ -105,93 +104,210 @@ def joint_turns(pieces: list[dict]) -> np.ndarray:
     return np.arccos(np.clip(dot, -1.0, 1.0))
 
 
-def _chain(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
-    """Joints ``(n + 1, 2)``, start tangents ``(n, 2)`` and curvatures ``(n,)`` of the G1
-    chain of ``count`` pieces with parameters ``x = [θ0, J_1, ..., J_{n-1}]``."""
-    joints, chords, squares, _, theta = _chain_angles(x, start, end, count)
-    tangents = np.stack([np.cos(theta), np.sin(theta)], 1)
-    curvatures = 2.0 * (tangents[:, 0] * chords[:, 1] - tangents[:, 1] * chords[:, 0]) / squares
-    return joints, tangents, curvatures
+def _chains(x: np.ndarray, start: np.ndarray, end: np.ndarray, counts: np.ndarray):
+    """The G1 chains of ``counts (S,)`` pieces (at most ``N``) with parameters
+    ``x (S, 2N − 1) = [θ0, J_1, ..., J_{N-1}]`` from ``start`` to ``end (S, 2)``: joints
+    ``(S, N + 1, 2)`` (those past a chain's last, its end), chords ``(S, N, 2)``, their
+    squared lengths ``(S, N)``, the signs ``(−1)^k (N,)``, the chords' angles ``φ_k`` and
+    the start tangents' ``θ_k`` ``(S, N)``.
+
+    Each piece's end tangent is its start tangent reflected in its chord: ``θ_{k+1} =
+    2 φ_k − θ_k``, so ``(−1)^k θ_k = θ_0 − 2 Σ_{j<k} (−1)^j φ_j``, one cumulative sum
+    along all chains rather than a loop along each."""
+    chains, size = x.shape
+    n = (size + 1) // 2
+    joints = np.empty((chains, n + 1, 2))
+    joints[:, 0] = start
+    joints[:, 1:n] = x[:, 1:].reshape(chains, n - 1, 2)
+    beyond = np.arange(n + 1)[None, :] >= counts[:, None]
+    joints[beyond] = np.broadcast_to(end[:, None, :], joints.shape)[beyond]
+    chords = joints[:, 1:] - joints[:, :-1]
+    squares = np.maximum(chords[..., 0] ** 2 + chords[..., 1] ** 2, 1e-300)
+    sign = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    phi = np.arctan2(chords[..., 1], chords[..., 0])
+    before = np.concatenate([np.zeros((chains, 1)), np.cumsum(sign * phi, 1)[:, :-1]], 1)
+    theta = sign * (x[:, :1] - 2.0 * before)
+    return joints, chords, squares, sign, phi, theta
 
 
-def _chain_angles(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
-    """Joints ``(n + 1, 2)``, chords ``(n, 2)``, their squared lengths ``(n,)``, the signs
-    ``(−1)^k (n,)`` and the start tangents' angles ``θ_k (n,)`` of the chain of
-    :func:`_chain`.
-
-    Each piece's end tangent is its start tangent reflected in its chord (angle ``φ_k``):
-    ``θ_{k+1} = 2 φ_k − θ_k``, so ``(−1)^k θ_k = θ_0 − 2 Σ_{j<k} (−1)^j φ_j``, one
-    cumulative sum rather than a loop along the chain."""
-    joints = np.concatenate([start[None], x[1:].reshape(count - 1, 2), end[None]])
-    chords = joints[1:] - joints[:-1]
-    squares = np.maximum(chords[:, 0] * chords[:, 0] + chords[:, 1] * chords[:, 1], 1e-300)
-    sign = np.where(np.arange(count) % 2 == 0, 1.0, -1.0)
-    phi = np.arctan2(chords[:, 1], chords[:, 0])
-    theta = sign * (x[0] - 2.0 * np.concatenate([[0.0], np.cumsum(sign[:-1] * phi[:-1])]))
-    return joints, chords, squares, sign, theta
-
-
-def _chain_derivatives(x: np.ndarray, start: np.ndarray, end: np.ndarray, count: int):
-    """:func:`_chain` with the derivatives of joints ``(n + 1, 2, m)``, tangents
-    ``(n, 2, m)`` and curvatures ``(n, m)`` with respect to the ``m = 2n − 1`` parameters
-    (of the angles' cumulative sum, :func:`_chain_angles`)."""
-    m = x.size
-    joints, chords, squares, sign, theta = _chain_angles(x, start, end, count)
-    tangents = np.stack([np.cos(theta), np.sin(theta)], 1)
-    cross = tangents[:, 0] * chords[:, 1] - tangents[:, 1] * chords[:, 0]
-    curvatures = 2.0 * cross / squares
-    d_joints = np.zeros((count + 1, 2, m))
-    inner = np.arange(1, count)
-    d_joints[inner, 0, 2 * inner - 1] = d_joints[inner, 1, 2 * inner] = 1.0
-    d_chords = d_joints[1:] - d_joints[:-1]                                       # (n, 2, m)
-    d_phi = (chords[:, 0, None] * d_chords[:, 1] - chords[:, 1, None] * d_chords[:, 0]) / squares[:, None]
-    d_sum = np.zeros((count, m))
-    d_sum[:, 0] = 1.0
-    d_sum[1:] -= 2.0 * np.cumsum(sign[:-1, None] * d_phi[:-1], 0)
-    d_theta = sign[:, None] * d_sum
-    d_tangents = np.stack([-tangents[:, 1, None] * d_theta, tangents[:, 0, None] * d_theta], 1)
-    d_cross = (d_tangents[:, 0] * chords[:, 1, None] + tangents[:, 0, None] * d_chords[:, 1]
-               - d_tangents[:, 1] * chords[:, 0, None] - tangents[:, 1, None] * d_chords[:, 0])
-    d_squares = 2.0 * (chords[:, 0, None] * d_chords[:, 0] + chords[:, 1, None] * d_chords[:, 1])
-    d_curvatures = (2.0 * d_cross - curvatures[:, None] * d_squares) / squares[:, None]
-    return joints, tangents, curvatures, d_joints, d_tangents, d_curvatures
-
-
-def _distances(joints, tangents, curvatures, points, owner, derivatives=None):
-    """Signed distance ``(P,)`` of each point from the circle of the piece ``owner (P,)``
-    that holds it; with the chain's ``derivatives`` (of :func:`_chain_derivatives`), also
-    their Jacobian ``(P, m)``."""
-    q = points - joints[owner]
-    t, kappa = tangents[owner], curvatures[owner]
-    qq = q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]
-    f = 0.5 * kappa * qq - (q[:, 0] * -t[:, 1] + q[:, 1] * t[:, 0])
-    h = np.sqrt(np.maximum(1.0 + 2.0 * kappa * f, 0.0))
-    d = 2.0 * f / (1.0 + h)
-    if derivatives is None:
-        return d
-    if len(owner) > 1 and (owner[1:] < owner[:-1]).any():
-        # Each piece's points one block of rows (they are, in order along a chain).
-        order = np.argsort(owner, kind="stable")
-        _, jacobian = _distances(joints, tangents, curvatures, points[order], owner[order], derivatives)
-        out = np.empty_like(jacobian)
-        out[order] = jacobian
-        return d, out
-    d_joints, d_tangents, d_curvatures = derivatives
-    # With h = √(1 + 2κf): dd = A df + B dκ, and df from the partial derivatives of f in
-    # the point's q = p − J, the piece's tangent t and its curvature κ: a row of five
-    # coefficients a point, times the piece's five rows of derivatives of (−J, t, κ).
+def _chain_residuals(x: np.ndarray, problem: dict, tol: float, power: int, jacobian: bool = False):
+    """The weighted residuals ``(S, R)`` of the chains ``x (S, M)`` of a batch of stretches
+    (:func:`_problems`): each sample's signed distance from its piece's circle in ``tol``
+    (for a point ``p`` of the piece from ``J`` with tangent ``t``, normal ``n`` and
+    curvature ``κ``: ``2f / (1 + √(1 + 2κf))``, ``f = κ|q|²/2 − q·n``, ``q = p − J``),
+    then a closed chain's seam (the sine of its turn there, ``_SEAM`` tol a ``G1_JUMP``),
+    then each piece's bend (the sine of half its sweep, as much), each to the ``power``
+    (sign kept) and weighted (a bend's weight zero but where a piece must be straight); with ``jacobian``, also their
+    derivatives ``(S, R, M)`` in ``x``."""
+    counts, owner = problem["counts"], problem["owner"]
+    joints, chords, squares, sign, phi, theta = _chains(x, problem["start"], problem["end"], counts)
+    chains, size = x.shape
+    rows = np.arange(chains)[:, None]
+    tangents = np.stack([np.cos(theta), np.sin(theta)], -1)
+    lengths = np.sqrt(squares)
+    kappa = 2.0 * (tangents[..., 0] * chords[..., 1] - tangents[..., 1] * chords[..., 0]) / squares
+    q = problem["samples"] - joints[rows, owner]
+    t, k = tangents[rows, owner], kappa[rows, owner]
+    qq = q[..., 0] ** 2 + q[..., 1] ** 2
+    qn = q[..., 1] * t[..., 0] - q[..., 0] * t[..., 1]
+    f = 0.5 * k * qq - qn
+    h = np.sqrt(np.maximum(1.0 + 2.0 * k * f, 0.0))
+    last = counts - 1
+    theta_end = 2.0 * phi[rows[:, 0], last] - theta[rows[:, 0], last]
+    seam = _SEAM / G1_JUMP * np.sin(theta_end - theta[:, 0])
+    bend = _SEAM / G1_JUMP * np.sin(phi - theta)                 # half a piece's sweep, as a seam's turn
+    d = np.concatenate([2.0 * f / (1.0 + h) / tol, seam[:, None], bend], 1)
+    weight = problem["weight"]
+    raised = d if power == 1 else np.sign(d) * np.abs(d) ** power
+    if not jacobian:
+        return weight * raised
+    # dd = A df + B dκ with h = √(1 + 2κf), and df = |q|²/2 dκ − (κq − n)·dJ_k + (q·t) dθ_k;
+    # dκ = 2 cos(φ − θ)/|c| (dφ − dθ) − κ/|c| d|c| in the chord c = J_{k+1} − J_k.
     safe = np.maximum(h, 1e-300)
-    A = 2.0 / (1.0 + h) - 2.0 * f / (1.0 + h) ** 2 * kappa / safe
+    A = 2.0 / (1.0 + h) - 2.0 * f / (1.0 + h) ** 2 * k / safe
     B = -2.0 * f / (1.0 + h) ** 2 * f / safe
-    coefficients = np.stack([A * (kappa * q[:, 0] + t[:, 1]), A * (kappa * q[:, 1] - t[:, 0]),
-                             -A * q[:, 1], A * q[:, 0], 0.5 * A * qq + B], 1)          # (P, 5)
-    count = len(curvatures)
-    per_piece = np.concatenate([-d_joints[:count], d_tangents, d_curvatures[:, None]], 1)   # (n, 5, m)
-    rows = np.searchsorted(owner, np.arange(count + 1))
-    jacobian = np.empty((len(points), per_piece.shape[2]))
-    for k in range(count):
-        jacobian[rows[k]:rows[k + 1]] = coefficients[rows[k]:rows[k + 1]] @ per_piece[k]
-    return d, jacobian
+    E = 0.5 * A * qq + B
+    along = 2.0 * (tangents[..., 0] * chords[..., 0] + tangents[..., 1] * chords[..., 1]) / squares
+    qt = q[..., 0] * t[..., 0] + q[..., 1] * t[..., 1]
+    on_theta = A * qt - E * along[rows, owner]
+    normal = np.stack([-chords[..., 1], chords[..., 0]], -1) / squares[..., None]           # dφ/dJ_{k+1}
+    unit = chords / lengths[..., None]                                                      # d|c|/dJ_{k+1}
+    d_next = E[..., None] * (along[rows, owner][..., None] * normal[rows, owner]
+                             - (kappa / lengths)[rows, owner][..., None] * unit[rows, owner])
+    n_vec = np.stack([-t[..., 1], t[..., 0]], -1)
+    d_here = -d_next - A[..., None] * (k[..., None] * q - n_vec)
+    # dθ_k in x: (−1)^k (dθ_0 − 2 Σ_{j<k} (−1)^j dφ_j), dφ_j in J_j and J_{j+1}.
+    n = squares.shape[1]
+    joint = np.arange(n + 1)
+    real = (joint >= 1)[None, :] & (joint[None, :] < counts[:, None])                   # J_k in x
+    d_phi = np.zeros((chains, n, size))
+    for side, at in ((-1.0, 0), (1.0, 1)):
+        chain, piece = np.nonzero(real[:, np.arange(n) + at])
+        col = 2 * (piece + at) - 1
+        d_phi[chain, piece, col] += side * normal[chain, piece, 0]
+        d_phi[chain, piece, col + 1] += side * normal[chain, piece, 1]
+    d_theta = -2.0 * np.concatenate([np.zeros((chains, 1, size)),
+                                     np.cumsum(sign[None, :, None] * d_phi, 1)[:, :-1]], 1)
+    d_theta[:, :, 0] += 1.0
+    d_theta *= sign[None, :, None]
+    width = owner.shape[1]
+    out = np.empty((chains, width + 1 + n, size))
+    np.multiply((on_theta / tol)[..., None], d_theta[rows, owner], out=out[:, :width])
+    for coefficient, at in ((d_here, 0), (d_next, 1)):
+        chain, point = np.nonzero(real[rows, owner + at])
+        col = 2 * (owner[chain, point] + at) - 1
+        out[chain, point, col] += coefficient[chain, point, 0] / tol
+        out[chain, point, col + 1] += coefficient[chain, point, 1] / tol
+    d_end = 2.0 * d_phi[rows[:, 0], last] - d_theta[rows[:, 0], last]
+    out[:, width] = (_SEAM / G1_JUMP * np.cos(theta_end - theta[:, 0]))[:, None] * (d_end - d_theta[:, 0])
+    out[:, width + 1:] = (_SEAM / G1_JUMP * np.cos(phi - theta))[..., None] * (d_phi - d_theta)
+    factor = weight if power == 1 else weight * power * np.abs(d) ** (power - 1)
+    out *= factor[..., None]
+    return weight * raised, out
+
+
+def _problems(stretches: list[tuple], tol: float) -> dict:
+    """A batch of stretches ``[(pieces, pts, closed, pinned), ...]`` as padded arrays for
+    :func:`_chain_residuals`: ``start``, ``end`` ``(S, 2)``, ``counts (S,)``, the starting
+    parameters ``x (S, M)`` (the welds' joints and first tangent), ``free (S, M)``,
+    ``scale (S, M)``, the residual nodes ``samples (S, P, 2)`` with their pieces ``owner``
+    and root weights ``weight`` ``(S, P + 1 + N)`` (zero where padded; then a closed
+    chain's seam, and the pieces' bends, all zero)."""
+    size = 2 * max(len(pieces) for pieces, _, _, _ in stretches) - 1
+    nodes, rows = [], []
+    for pieces, pts, closed, pinned in stretches:
+        count = len(pieces)
+        firsts = [p["first"] for p in pieces]
+        lasts = [p["last"] for p in pieces]
+        verts = pts[firsts[0]:lasts[-1] + 1]
+        samples, move, root = _residual_nodes(verts, 2.0 * tol)
+        # Each sample belongs to the piece whose vertex range holds its move.
+        owner = np.minimum(np.searchsorted(np.asarray(lasts), move + firsts[0], side="right"), count - 1)
+        t0 = _end_tangents(pieces[:1])[0][0]
+        x = np.zeros(size)
+        x[0] = math.atan2(t0[1], t0[0])
+        # The parameters that move: the start tangent and the joints not pinned (which
+        # stay at their vertices).
+        free = np.zeros(size, bool)
+        free[0] = True
+        for k, last in enumerate(lasts[:-1]):
+            x[1 + 2 * k:3 + 2 * k] = pts[last] if last in pinned else pieces[k]["end"]
+            free[1 + 2 * k:3 + 2 * k] = last not in pinned
+        nodes.append((samples, owner, root))
+        rows.append((verts[0], verts[-1], count, x, free, closed))
+    width = max(len(samples) for samples, _, _ in nodes)
+    samples = np.zeros((len(stretches), width, 2))
+    owner = np.zeros((len(stretches), width), np.int64)
+    weight = np.zeros((len(stretches), width + 1 + (size + 1) // 2))
+    for s, ((points, own, root), row) in enumerate(zip(nodes, rows)):
+        samples[s, :len(points)], owner[s, :len(points)], weight[s, :len(points)] = points, own, root
+        weight[s, width] = 1.0 if row[5] else 0.0
+    start, end, counts, x, free, _ = (np.array(v) for v in zip(*rows))
+    scale = np.where(np.arange(size)[None, :] == 0, 1.0, tol) * np.ones((len(stretches), 1))
+    return dict(start=start, end=end, counts=counts.astype(np.int64), x=x, free=free, scale=scale,
+                samples=samples, owner=owner, weight=weight)
+
+
+def _least_squares(problem: dict, x: np.ndarray, tol: float, power: int, xtol: float, ftol: float,
+                   gtol: float = 1e-8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on every chain of a batch at once, each with its own damping,
+    acceptance and stopping (Madsen, Nielsen and Tingleff's update; steps in the
+    parameters over ``scale``): the parameters ``(S, M)`` it stops at, their residuals
+    ``(S, R)``, and whether each stayed finite ``(S,)``."""
+    chains, size = x.shape
+    free, scale = problem["free"], problem["scale"]
+    budget = _EVALUATIONS * free.sum(1)
+    x = x.copy()
+    r, jac = _chain_residuals(x, problem, tol, power, jacobian=True)
+    finite = np.isfinite(r).all(1) & np.isfinite(jac).all((1, 2))
+    r, jac = np.where(finite[:, None], r, 0.0), np.where(finite[:, None, None], jac, 0.0)
+    cost = 0.5 * (r * r).sum(1)
+
+    def normal(jac, r, scale, free):
+        # The normal equations in the scaled free parameters (the others' rows zero).
+        scaled = jac * (scale * free)[:, None, :]
+        return np.matmul(scaled.transpose(0, 2, 1), scaled), np.matmul(r[:, None, :], scaled)[:, 0]
+    a, g = normal(jac, r, scale, free)
+    mu = 1e-3 * np.maximum(np.einsum("smm->sm", a).max(1), 1e-300)
+    nu = np.full(chains, 2.0)
+    evaluations = np.ones(chains, np.int64)
+    active = finite & (np.abs(g).max(1) > gtol)
+    eye = np.eye(size)
+    while active.any():
+        i = np.flatnonzero(active)
+        damped = a[i] + mu[i, None, None] * eye + (~free[i])[:, :, None] * eye
+        try:
+            step = np.linalg.solve(damped, -g[i][..., None])[..., 0] * free[i]
+        except np.linalg.LinAlgError:
+            finite[i] = active[i] = False
+            break
+        trial = x[i] + step * scale[i]
+        rows = {key: value[i] for key, value in problem.items()}
+        r_trial = _chain_residuals(trial, rows, tol, power)
+        evaluations[i] += 1
+        cost_trial = 0.5 * (r_trial * r_trial).sum(1)
+        predicted = 0.5 * (step * (mu[i, None] * step - g[i])).sum(1)
+        rho = (cost[i] - cost_trial) / np.maximum(predicted, 1e-300)
+        better = np.isfinite(cost_trial) & (cost_trial < cost[i])
+        small = np.linalg.norm(step, axis=1) <= xtol * (np.linalg.norm(x[i] / scale[i] * free[i], axis=1) + xtol)
+        flat = better & (cost[i] - cost_trial <= ftol * cost[i])
+        if better.any():
+            k = i[better]
+            x[k], r[k], cost[k] = trial[better], r_trial[better], cost_trial[better]
+            kept = {key: value[k] for key, value in problem.items()}
+            _, jac_k = _chain_residuals(x[k], kept, tol, power, jacobian=True)
+            ok = np.isfinite(jac_k).all((1, 2))
+            finite[k[~ok]] = False
+            a[k], g[k] = normal(np.where(ok[:, None, None], jac_k, 0.0), r[k], scale[k], free[k])
+            mu[k] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.minimum(rho[better], 1.0) - 1.0) ** 3)
+            nu[k] = 2.0
+        worse = i[~better]
+        mu[worse] *= nu[worse]
+        nu[worse] *= 2.0
+        done = flat | small | (evaluations[i] >= budget[i]) | (mu[i] > 1e30) | ~finite[i]
+        done |= better & (np.abs(g[i]).max(1) <= gtol)
+        active[i[done]] = False
+    return x, r, finite
 
 
 def _pieces(joints, tangents, curvatures, firsts, lasts) -> list[dict]:
@@ -210,112 +326,116 @@ def _pieces(joints, tangents, curvatures, firsts, lasts) -> list[dict]:
     return out
 
 
-def _end_tangent(joints, tangents, d_joints=None, d_tangents=None):
-    """The unit tangent ``(2,)`` at a chain's end (its last start tangent reflected in its
-    last chord), with its derivative ``(2, m)`` where the chain's are given."""
-    t, c = tangents[-1], joints[-1] - joints[-2]
-    cc = max(float(c @ c), 1e-300)
-    along = float(t @ c) / cc
-    end = 2.0 * along * c - t
-    if d_joints is None:
-        return end
-    dt, dc = d_tangents[-1], d_joints[-1] - d_joints[-2]
-    d_along = (c @ dt + t @ dc) / cc - along * (2.0 * c @ dc) / cc
-    return end, 2.0 * (np.outer(c, d_along) + along * dc) - dt
-
-
-def _smooth_stretch(pieces: list[dict], pts: np.ndarray, tol: float, max_radius: float,
-                    chord_error: Callable | None, closed: bool = False,
-                    pinned: frozenset = frozenset()) -> list[dict] | None:
-    """A G1 chain of as many pieces as ``pieces`` (a stretch of a weld of ``pts``, with
-    ``first``/``last`` vertex indices) that keeps to the limits, or None, not yet measured
-    both ways (:func:`_measured`, for many chains together); ``closed``: the
+def _smooth_stretches(stretches: list[tuple], tol: float, max_radius: float,
+                      chord_error: Callable | None) -> list:
+    """For each stretch ``(pieces, pts, closed, pinned)`` (pieces of a weld of ``pts``,
+    with ``first``/``last`` vertex indices), a G1 chain of as many pieces that keeps to
+    the limits, or None; not yet measured both ways (:func:`_measured`).  ``closed``: the
     stretch is a whole loop, G1 through its seam as well (the sine of the seam's turn a
     residual that weighs ``_SEAM`` as much as a point ``tol`` off); inner joints at the
-    ``pinned`` vertices stay there (only their tangent is free)."""
+    ``pinned`` vertices stay there (only their tangent is free).
+
+    The chains are fitted by least squares to the residual nodes (:func:`_residual_nodes`)
+    of their moves, then, where one stays farther than 0.7 tol, to a smooth stand-in for
+    the largest distance (the sum of ``d^(2P)``); all the stretches of a batch of similar
+    size at once (:func:`_least_squares`)."""
+    out: list = [None] * len(stretches)
+
+    def moves(s):
+        pieces = stretches[s][0]
+        return pieces[-1]["last"] - pieces[0]["first"]
+    # Batches of stretches of similar size (padded to the largest's parameters and rows:
+    # at most four nodes a move, and the seam).
+    order = sorted(range(len(stretches)), key=lambda s: (len(stretches[s][0]), moves(s)))
+    batch, size, rows = [], 0, 0
+    for s in order + [None]:
+        if s is not None:
+            grown = max(size, 2 * len(stretches[s][0]) - 1), max(rows, 4 * moves(s) + 1)
+            if not batch or (len(batch) + 1) * grown[0] * grown[1] <= _BATCH:
+                batch.append(s)
+                size, rows = grown
+                continue
+        if batch:
+            for k, chain in zip(batch, _fitted_chains([stretches[k] for k in batch], tol, max_radius, chord_error)):
+                out[k] = chain
+        if s is not None:
+            batch, size, rows = [s], 2 * len(stretches[s][0]) - 1, 4 * moves(s) + 1
+    return out
+
+
+#: Elements (chains × residual rows × parameters) of one least-squares batch: its
+#: Jacobians stay a few megabytes.
+_BATCH = 1 << 19
+
+
+def _fitted_chains(stretches: list[tuple], tol: float, max_radius: float, chord_error: Callable | None) -> list:
+    """:func:`_smooth_stretches` of one batch of stretches.  Where a chain's only fault is
+    a near-line beyond ``max_radius`` that turns too much to be written as its chord,
+    it is fitted again with that piece's bend a residual (as heavy as a seam's): the
+    least squares leave a straight side a curvature of no consequence to the distances,
+    and the limit then refused the whole chain."""
+    problem = _problems(stretches, tol)
+    x, worst, finite = _fitted(problem, problem["x"], tol)
+    out = [_chain_of(stretch, x[s], problem, s, max_radius) if finite[s] and worst[s] <= _HOPELESS else None
+           for s, stretch in enumerate(stretches)]
+    bent = [s for s, chain in enumerate(out) if isinstance(chain, list) and
+            limit_broken(chain, tol, max_radius) == "radius beyond max_radius"]
+    if bent:
+        width = problem["samples"].shape[1] + 1
+        for s in bent:
+            problem["weight"][s, width:width + len(out[s])] = [p["kind"] == "arc" and p["radius"] > max_radius
+                                                               for p in out[s]]
+        part = {key: value[bent] for key, value in problem.items()}
+        x_bent, worst_bent, finite_bent = _fitted(part, x[bent], tol)
+        for n, s in enumerate(bent):
+            out[s] = _chain_of(stretches[s], x_bent[n], part, n, max_radius) \
+                if finite_bent[n] and worst_bent[n] <= _HOPELESS else None
+    return [chain if isinstance(chain, list) and not limit_broken(chain, tol, max_radius, chord_error) else None
+            for chain in out]
+
+
+def _fitted(problem: dict, x: np.ndarray, tol: float):
+    """The chains' parameters ``(S, M)`` by least squares from ``x``, then, where a chain
+    stays farther than 0.7 tol, by the smooth stand-in for the largest distance; their
+    largest distance (in tol) or seam term ``(S,)`` after the least squares; whether they
+    stayed finite ``(S,)``."""
+    x, r, finite = _least_squares(problem, x, tol, 1, xtol=1e-8, ftol=1e-8)
+    width = problem["samples"].shape[1] + 1
+    weight = problem["weight"][:, :width]
+    worst = np.where(weight > 0, np.abs(r[:, :width]) / np.maximum(weight, 1e-300), 0.0).max(1)
+    # Least squares leave the most room to the minimax stand-in.
+    second = finite & (worst > 0.7) & (worst <= _HOPELESS)
+    if second.any():
+        part = {key: value[second] for key, value in problem.items()}
+        x[second], _, finite[second] = _least_squares(part, x[second], tol, _POWER, xtol=1e-6, ftol=1e-6)
+    return x, worst, finite
+
+
+def _chain_of(stretch: tuple, x: np.ndarray, problem: dict, s: int, max_radius: float) -> list | None:
+    """The pieces of chain ``s`` of a batch with parameters ``x (M,)``, or None where it
+    is not finite or a closed chain is not G1 through its seam."""
+    pieces, _, closed, _ = stretch
     count = len(pieces)
-    firsts = [p["first"] for p in pieces]
-    lasts = [p["last"] for p in pieces]
-    verts = pts[firsts[0]:lasts[-1] + 1]
-    samples, move, root_weight = _residual_nodes(verts, 2.0 * tol)
-    if closed:
-        root_weight = np.append(root_weight, 1.0)          # the seam's residual
-    # Each sample belongs to the piece whose vertex range holds its move.
-    owner = np.minimum(np.searchsorted(np.asarray(lasts), move + firsts[0], side="right"), count - 1)
-    start, end = verts[0], verts[-1]
-    t0 = _end_tangents(pieces[:1])[0][0]
-    x = np.concatenate([[math.atan2(t0[1], t0[0])],
-                        np.asarray([p["end"] for p in pieces[:-1]], float).reshape(-1)])
-    scale = np.concatenate([[1.0], np.full(2 * (count - 1), tol)])
-    # The parameters that move: the start tangent and the joints not pinned.
-    free = np.concatenate([[True], np.repeat(np.array([last not in pinned for last in lasts[:-1]], bool), 2)])
-    fixed = x.copy()
-    for k, last in enumerate(lasts[:-1]):
-        if last in pinned:
-            fixed[1 + 2 * k:3 + 2 * k] = pts[last]
-
-    def full(y):
-        out = fixed.copy()
-        out[free] = y
-        return out
-
-    def residuals(power):
-        def f(y):
-            x = full(y)
-            joints, tangents, curvatures = _chain(x, start, end, count)
-            d = _distances(joints, tangents, curvatures, samples, owner) / tol
-            if closed:
-                d = np.append(d, _SEAM / G1_JUMP * _cross(tangents[0], _end_tangent(joints, tangents)))
-            return root_weight * (d if power == 1 else np.sign(d) * np.abs(d) ** power)
-        return f
-
-    def jacobian(power):
-        def jac(y):
-            x = full(y)
-            joints, tangents, curvatures, *derivatives = _chain_derivatives(x, start, end, count)
-            d, dd = _distances(joints, tangents, curvatures, samples, owner, derivatives)
-            d, dd = d / tol, dd / tol
-            if closed:
-                d_joints, d_tangents, _ = derivatives
-                t_end, dt_end = _end_tangent(joints, tangents, d_joints, d_tangents)
-                t0, dt0 = tangents[0], d_tangents[0]
-                seam = dt0[0] * t_end[1] - dt0[1] * t_end[0] + t0[0] * dt_end[1] - t0[1] * dt_end[0]
-                d = np.append(d, _SEAM / G1_JUMP * _cross(t0, t_end))
-                dd = np.vstack([dd, _SEAM / G1_JUMP * seam])
-            dd = dd[:, free]
-            return root_weight[:, None] * (dd if power == 1 else (power * np.abs(d) ** (power - 1))[:, None] * dd)
-        return jac
-    y, scale = x[free], scale[free]
-    try:
-        fitted = least_squares(residuals(1), y, jac=jacobian(1), x_scale=scale, method="lm",
-                               xtol=1e-8, max_nfev=_EVALUATIONS * y.size)
-        y, worst = fitted.x, float(np.abs(fitted.fun / root_weight).max(initial=0.0))
-        if worst > _HOPELESS:
-            return None
-        if worst > 0.7:                  # least squares leave the most room to the minimax
-            y = least_squares(residuals(_POWER), y, jac=jacobian(_POWER), x_scale=scale,
-                              method="lm", xtol=1e-6, ftol=1e-6, max_nfev=_EVALUATIONS * y.size).x
-    except (ValueError, np.linalg.LinAlgError):
+    if not np.isfinite(x).all():
         return None
-    if not np.isfinite(y).all():
+    joints, chords, squares, _, phi, theta = _chains(x[None], problem["start"][s:s + 1], problem["end"][s:s + 1],
+                                                     problem["counts"][s:s + 1])
+    joints, chords, squares, phi, theta = joints[0], chords[0], squares[0], phi[0], theta[0]
+    if closed and math.cos(2.0 * phi[count - 1] - theta[count - 1] - theta[0]) < math.cos(G1_JUMP):
         return None
-    x = full(y)
-    joints, tangents, curvatures = _chain(x, start, end, count)
-    if closed and float(tangents[0] @ _end_tangent(joints, tangents)) < math.cos(G1_JUMP):
-        return None
-    chain = _pieces(joints, tangents, curvatures, firsts, lasts)
+    tangents = np.stack([np.cos(theta[:count]), np.sin(theta[:count])], 1)
+    curvatures = 2.0 * (tangents[:, 0] * chords[:count, 1] - tangents[:, 1] * chords[:count, 0]) / squares[:count]
+    chain = _pieces(joints[:count + 1], tangents, curvatures, [p["first"] for p in pieces],
+                    [p["last"] for p in pieces])
     # An arc flatter than max_radius that turns by less than G1_JUMP / 2 either end is
     # written as its chord: the joints stay G1 (a line where the fit found a near-line).
-    chain = [dict(kind="line", start=p["start"], end=p["end"], first=p["first"], last=p["last"])
-             if p["kind"] == "arc" and p["radius"] > max_radius and p["sweep"] < G1_JUMP else p
-             for p in chain]
-    if limit_broken(chain, tol, max_radius, chord_error):
-        return None
-    return chain
+    return [dict(kind="line", start=p["start"], end=p["end"], first=p["first"], last=p["last"])
+            if p["kind"] == "arc" and p["radius"] > max_radius and p["sweep"] < G1_JUMP else p
+            for p in chain]
 
 
 def _measured(chains: list, pts: list, tol: float) -> list:
-    """Each chain (of :func:`_smooth_stretch`, or None) of the polyline ``pts[k]``, its
+    """Each chain (of :func:`_smooth_stretches`, or None) of the polyline ``pts[k]``, its
     pieces given their ``deviation`` both ways, or None where it passes ``tol``: all
     measured together (:func:`deviations_both_ways`)."""
     tried = [k for k, chain in enumerate(chains) if chain is not None]
@@ -388,8 +508,8 @@ def smooth_joints_many(welds: Sequence[tuple], tol: float, *, corner_angle: floa
             if (turns[k] <= corner_angle).all() and seam <= corner_angle and \
                     (np.append(turns[k], seam) >= G1_JUMP / 2).any():
                 loops.append(k)
-    for k, loop in zip(loops, _measured([_smooth_stretch(pieces[k], pts[k], tol, closed=True, **limits)
-                                         for k in loops], [pts[k] for k in loops], tol)):
+    for k, loop in zip(loops, _measured(_smooth_stretches([(pieces[k], pts[k], True, frozenset()) for k in loops],
+                                                          tol, **limits), [pts[k] for k in loops], tol)):
         out[k] = loop
     # Then each stretch between corners; where one cannot be smoothed, the joint that turns
     # most is kept as it is and the two sides are tried (in the next round).
@@ -409,8 +529,8 @@ def smooth_joints_many(welds: Sequence[tuple], tol: float, *, corner_angle: floa
                 tried.append((k, a, b))
             else:
                 done[k][a] = pieces[k][a:b]
-        chains = _measured([_smooth_stretch(pieces[k][a:b], pts[k], tol, pinned=pinned[k], **limits)
-                            for k, a, b in tried], [pts[k] for k, _, _ in tried], tol)
+        chains = _measured(_smooth_stretches([(pieces[k][a:b], pts[k], False, pinned[k]) for k, a, b in tried],
+                                             tol, **limits), [pts[k] for k, _, _ in tried], tol)
         pending = []
         for (k, a, b), smooth in zip(tried, chains):
             if smooth is None and b - a >= 3:

@@ -331,7 +331,10 @@ def _started_at(pieces: Sequence[dict], point: np.ndarray, size: float) -> list[
     return [after] + list(pieces[k + 1:]) + list(pieces[:k]) + [before]
 
 
-def _rewrite(paths_pieces, program: GcodeProgram, split_tol, digits) -> list[str]:
+def _rewrite(paths_pieces, program: GcodeProgram, split_tol, digits, longer: list | None = None) -> list[str]:
+    """The program's lines, its paths' replaced (see :func:`write_gcode`); where ``longer``
+    is a list, a path whose new lines would take more bytes than its own keeps its own,
+    and its index is appended to ``longer``."""
     paths_pieces = list(paths_pieces)
     if len(paths_pieces) != len(program.paths):
         raise ValueError(f"{len(paths_pieces)} curves for {len(program.paths)} tool paths; give one "
@@ -372,13 +375,20 @@ def _rewrite(paths_pieces, program: GcodeProgram, split_tol, digits) -> list[str
         planned = writer.plan(moves)
         if not planned:                      # all within a printed unit of the start
             continue
+        written = [line + program.newline
+                   for line in writer.write(planned, path.feed, extrusion, e_start, path.relative_e, rise)]
+        if longer is not None and _bytes(written) > _bytes(kept(path.first_line, path.last_line + 1)):
+            longer.append(index)
+            continue
         out.extend(kept(cursor, path.first_line))
-        out.extend(line + program.newline
-                   for line in writer.write(planned, path.feed, extrusion, e_start, path.relative_e,
-                                            rise))
+        out.extend(written)
         cursor = path.last_line + 1
     out.extend(kept(cursor, len(program.lines)))
     return out
+
+
+def _bytes(lines: list[str]) -> int:
+    return sum(len(line.encode("utf-8", "surrogateescape")) for line in lines)
 
 
 def _standalone(curves, feed, z, split_tol, digits) -> list[str]:

@@ -46,7 +46,7 @@ from ..fitting._runs import CORNER_ANGLE
 from ..fitting._smooth import G1_JUMP, corner_cuts, joint_turns, smooth_joints_many
 from ..fitting._weld import _piece_arrays, deviation_both_ways, deviations_both_ways, limit_broken, weld_polylines
 from ._gcode_read import GcodeProgram, _read, read_gcode
-from ._gcode_write import _split_piece, _started_at, write_gcode
+from ._gcode_write import _rewrite, _split_piece, _started_at, write_gcode
 from ._many import _batches, fit_many
 
 __all__ = ["MAX_RADIUS", "PathWeld", "WeldReport", "weld_gcode"]
@@ -396,6 +396,7 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     rounding = math.sqrt(2) * 10.0 ** -digits
     loops = [len(pts) > 4 and float(np.hypot(*(pts[-1] - pts[0]))) <= rounding for pts in vertices]
     g0: list = [None] * len(vertices)
+    unsmoothed: list = [None] * len(vertices)       # a G0 weld before smoothing, where that moved it
     lines = [path.last_line - path.first_line + 1 for path in program.paths]   # lines replaced
     welded = [i for i, moves in enumerate(lines) if moves >= 2]
     # Whole batches of paths a task, each welded as one (the paths are small: one at a
@@ -411,8 +412,8 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                                                min_arc_segments=min_arc_segments)):
         if isinstance(pieces, BaseException):
             raise pieces
-        for i, weld in zip(batch, pieces):
-            g0[i] = weld
+        for i, (weld, plain) in zip(batch, pieces):
+            g0[i], unsmoothed[i] = weld, plain
     pairs = _continuing_pairs(program)
     across = _smoothed_across(pairs, vertices, g0, workers, digits, tol=inner, max_radius=max_radius,
                               mm_per_arc_segment=mm_per_arc_segment, min_arc_segments=min_arc_segments)
@@ -449,6 +450,15 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
                     stretch_fits[i].append((span, result))
                 else:
                     (fitted_closed if closed else fitted)[i] = result
+    def taken(weld: PathWeld, kind: str, pieces: list, deviation: float) -> None:
+        # Measured before the writer rounds to the printed digits: their rounding is what
+        # the tolerance kept back (tol - inner), and the report adds it.
+        weld.kind, weld.pieces = kind, pieces
+        weld.deviation = _as_written_deviation(pieces, vertices[weld.index], deviation, tol - inner,
+                                               line_tol is not None)
+        weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
+        weld.kinks = _kinks(_as_written(pieces, digits), loops[weld.index])
+
     chosen = []
     for index, (path, pts) in enumerate(zip(program.paths, vertices)):
         moves = path.last_line - path.first_line + 1
@@ -501,14 +511,33 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             elif fitted[index] is not None:
                 g1_failed = [f for f in failures if not f.startswith("g0")]
                 weld.reason = g1_failed[0] if g1_failed else "fewer moves G0"
-            # Measured before the writer rounds to the printed digits: their rounding is
-            # what the tolerance kept back (tol - inner), and the report adds it.
-            weld.kind, weld.pieces = kind, pieces
-            weld.deviation = _as_written_deviation(pieces, pts, deviation, tol - inner, line_tol is not None)
-            weld.moves_out, weld.arcs = len(pieces), sum(p["kind"] == "arc" for p in pieces)
-            weld.kinks = _kinks(_as_written(pieces, digits), loops[index])
+            taken(weld, kind, pieces, deviation)
             chosen.append(pieces)
         welds.append(weld)
+    text = write_gcode(None, chosen, program, digits=digits)
+    if len(text.encode("utf-8", "surrogateescape")) > bytes_in:
+        # The welded program would be larger than its own: each path whose lines grew (G1
+        # joints cost an arc's I and J words) takes its G0 weld as it was before smoothing,
+        # where that holds, and keeps its own lines where it still grows.
+        longer: list[int] = []
+        _rewrite(chosen, program, None, digits, longer)
+        for index in longer:
+            plain, pts = unsmoothed[index], vertices[index]
+            if plain is not None and chosen[index] is g0[index]:
+                ok, deviation, _ = _admissible(plain, pts, inner, max_radius, chord_error,
+                                               boxes[program.paths[index].z], line_tol)
+                if ok:
+                    taken(welds[index], "g0", plain, deviation)
+                    chosen[index] = plain
+                    continue
+            chosen[index] = None
+        still: list[int] = []
+        text = "".join(_rewrite(chosen, program, None, digits, still))
+        for index in set(longer) | set(still):
+            if index in still or chosen[index] is None:
+                moves = welds[index].moves_in
+                welds[index] = PathWeld(index, welds[index].feature, "kept", "no fewer bytes", moves, moves, 0, 0.0)
+                chosen[index] = None
     for a, b in pairs:
         if chosen[a] is None and chosen[b] is None:
             continue                                  # the program's own joint
@@ -516,7 +545,6 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
         ends = [_as_written(chosen[i], digits) if chosen[i] is not None else _moves_as_pieces(vertices[i])
                 for i in (a, b)]
         welds[b].kinks += _kinks([ends[0][-1], ends[1][0]])
-    text = write_gcode(None, chosen, program, digits=digits)
     data = text.encode("utf-8", "surrogateescape")
     if target is not None:
         Path(target).write_bytes(data)
@@ -527,17 +555,18 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
 def _weld_g0(paths: list, *, tol: float, line_tol: float | None, moves: list, loop: list,
              max_radius: float, mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list:
     """The G0 welds of tool paths ``[(M_k, 2), ...]`` (:func:`weld_polylines`, all searched
-    together, lines between vertices held to ``line_tol``; then :func:`smooth_joints`),
-    each None where it would not replace its ``moves[k]`` lines by fewer; a module
+    together, lines between vertices held to ``line_tol``; then :func:`smooth_joints_many`),
+    each ``(weld, unsmoothed)``: None where it would not replace its ``moves[k]`` lines by
+    fewer, and the weld before smoothing where that moved it (else None); a module
     function, so that worker processes can run it."""
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
     welds = weld_polylines(paths, tol, max_radius=max_radius, chord_error=chord_error, line_tol=line_tol)
     shorter = [k for k, (pieces, lines) in enumerate(zip(welds, moves)) if len(pieces) < lines]
-    out: list = [None] * len(paths)
+    out: list = [(None, None)] * len(paths)
     for k, pieces in zip(shorter, smooth_joints_many([(welds[k], paths[k]) for k in shorter], tol,
                                                       max_radius=max_radius, chord_error=chord_error,
                                                       closed=[loop[k] for k in shorter])):
-        out[k] = pieces
+        out[k] = (pieces, welds[k] if any(p is not q for p, q in zip(pieces, welds[k])) else None)
     return out
 
 
