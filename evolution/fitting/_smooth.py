@@ -142,18 +142,26 @@ def _chain_residuals(x: np.ndarray, problem: dict, tol: float, power: int, jacob
     counts, owner = problem["counts"], problem["owner"]
     joints, chords, squares, sign, phi, theta = _chains(x, problem["start"], problem["end"], counts)
     chains, size = x.shape
-    rows = np.arange(chains)[:, None]
+    n = squares.shape[1]
+    # Each sample's piece as one flat index (a single take is far cheaper than indexing
+    # by chain and piece).
+    held = (np.arange(chains)[:, None] * n + owner).ravel()
+
+    def at_piece(values):                       # (S, N, ...) -> (S, P, ...)
+        values = np.ascontiguousarray(values)
+        return values.reshape(chains * n, *values.shape[2:])[held].reshape(*owner.shape, *values.shape[2:])
     tangents = np.stack([np.cos(theta), np.sin(theta)], -1)
     lengths = np.sqrt(squares)
     kappa = 2.0 * (tangents[..., 0] * chords[..., 1] - tangents[..., 1] * chords[..., 0]) / squares
-    q = problem["samples"] - joints[rows, owner]
-    t, k = tangents[rows, owner], kappa[rows, owner]
+    q = problem["samples"] - at_piece(joints[:, :n])
+    t, k = at_piece(tangents), at_piece(kappa)
     qq = q[..., 0] ** 2 + q[..., 1] ** 2
     qn = q[..., 1] * t[..., 0] - q[..., 0] * t[..., 1]
     f = 0.5 * k * qq - qn
     h = np.sqrt(np.maximum(1.0 + 2.0 * k * f, 0.0))
     last = counts - 1
-    theta_end = 2.0 * phi[rows[:, 0], last] - theta[rows[:, 0], last]
+    every = np.arange(chains)
+    theta_end = 2.0 * phi[every, last] - theta[every, last]
     seam = _SEAM / G1_JUMP * np.sin(theta_end - theta[:, 0])
     bend = _SEAM / G1_JUMP * np.sin(phi - theta)                 # half a piece's sweep, as a seam's turn
     d = np.concatenate([2.0 * f / (1.0 + h) / tol, seam[:, None], bend], 1)
@@ -169,15 +177,13 @@ def _chain_residuals(x: np.ndarray, problem: dict, tol: float, power: int, jacob
     E = 0.5 * A * qq + B
     along = 2.0 * (tangents[..., 0] * chords[..., 0] + tangents[..., 1] * chords[..., 1]) / squares
     qt = q[..., 0] * t[..., 0] + q[..., 1] * t[..., 1]
-    on_theta = A * qt - E * along[rows, owner]
+    on_theta = A * qt - E * at_piece(along)
     normal = np.stack([-chords[..., 1], chords[..., 0]], -1) / squares[..., None]           # dφ/dJ_{k+1}
     unit = chords / lengths[..., None]                                                      # d|c|/dJ_{k+1}
-    d_next = E[..., None] * (along[rows, owner][..., None] * normal[rows, owner]
-                             - (kappa / lengths)[rows, owner][..., None] * unit[rows, owner])
+    d_next = E[..., None] * at_piece(along[..., None] * normal - (kappa / lengths)[..., None] * unit)
     n_vec = np.stack([-t[..., 1], t[..., 0]], -1)
     d_here = -d_next - A[..., None] * (k[..., None] * q - n_vec)
     # dθ_k in x: (−1)^k (dθ_0 − 2 Σ_{j<k} (−1)^j dφ_j), dφ_j in J_j and J_{j+1}.
-    n = squares.shape[1]
     joint = np.arange(n + 1)
     real = (joint >= 1)[None, :] & (joint[None, :] < counts[:, None])                   # J_k in x
     d_phi = np.zeros((chains, n, size))
@@ -191,14 +197,21 @@ def _chain_residuals(x: np.ndarray, problem: dict, tol: float, power: int, jacob
     d_theta[:, :, 0] += 1.0
     d_theta *= sign[None, :, None]
     width = owner.shape[1]
-    out = np.empty((chains, width + 1 + n, size))
-    np.multiply((on_theta / tol)[..., None], d_theta[rows, owner], out=out[:, :width])
+    rows = width + 1 + n
+    out = np.empty((chains, rows, size))
+    np.multiply((on_theta / tol)[..., None], at_piece(d_theta), out=out[:, :width])
+    # Each sample's J_k and J_{k+1} columns (a joint that is not a parameter adds nothing,
+    # at column 0).
+    flat = out.reshape(-1)
+    base = (np.arange(chains)[:, None] * rows + np.arange(width)[None, :]) * size
     for coefficient, at in ((d_here, 0), (d_next, 1)):
-        chain, point = np.nonzero(real[rows, owner + at])
-        col = 2 * (owner[chain, point] + at) - 1
-        out[chain, point, col] += coefficient[chain, point, 0] / tol
-        out[chain, point, col + 1] += coefficient[chain, point, 1] / tol
-    d_end = 2.0 * d_phi[rows[:, 0], last] - d_theta[rows[:, 0], last]
+        joint_of = owner + at
+        free_joint = np.take_along_axis(real, joint_of, 1)
+        col = np.where(free_joint, 2 * joint_of - 1, 0)
+        scaled = np.where(free_joint[..., None], coefficient, 0.0) / tol
+        flat[base + col] += scaled[..., 0]
+        flat[base + col + free_joint] += scaled[..., 1]
+    d_end = 2.0 * d_phi[every, last] - d_theta[every, last]
     out[:, width] = (_SEAM / G1_JUMP * np.cos(theta_end - theta[:, 0]))[:, None] * (d_end - d_theta[:, 0])
     out[:, width + 1:] = (_SEAM / G1_JUMP * np.cos(phi - theta))[..., None] * (d_phi - d_theta)
     factor = weight if power == 1 else weight * power * np.abs(d) ** (power - 1)

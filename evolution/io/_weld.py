@@ -622,10 +622,20 @@ def _smoothed_across(pairs: list, vertices: list, g0: list, workers, digits: int
         each.append(dict(pieces=[dict(p, first=p["first"] + int(o), last=p["last"] + int(o))
                                  for i, o in zip(run, offsets) for p in chains[i]],
                          pinned=[int(o) for o in offsets[1:-1]]))
-    results = fit_many(_smooth_joined, sets, workers=workers, progress=False, each=each, **limits)
+    # Whole batches of chains a task, smoothed and measured together.
+    cores = (os.cpu_count() or 1) if workers is None else int(workers)
+    batches = _batches(sets, cores)
+    results: list = [None] * len(sets)
+    for batch, smoothed in zip(batches, fit_many(_smooth_joined, [[sets[k] for k in batch] for batch in batches],
+                                                 workers=workers, progress=False,
+                                                 each=[{"pieces": [each[k]["pieces"] for k in batch],
+                                                        "pinned": [each[k]["pinned"] for k in batch]}
+                                                       for batch in batches], **limits)):
+        if isinstance(smoothed, BaseException):
+            raise smoothed
+        for k, pieces in zip(batch, smoothed):
+            results[k] = pieces
     for run, job, offsets, pieces in zip(jobs, each, starts, results):
-        if isinstance(pieces, BaseException):
-            raise pieces
         # Taken only where fewer joints are kinks as written: the printed digits move a
         # small arc's tangents by more than G1_JUMP (an arc of radius 0.1 mm from a move
         # of 0.01 mm, its centre rounded), and such an arc would replace a line for nothing.
@@ -640,35 +650,42 @@ def _smoothed_across(pairs: list, vertices: list, g0: list, workers, digits: int
     return out
 
 
-def _smooth_joined(points: np.ndarray, *, pieces: list, pinned: list, tol: float, max_radius: float,
+def _smooth_joined(chains: list, *, pieces: list, pinned: list, tol: float, max_radius: float,
                    mm_per_arc_segment: float | None, min_arc_segments: int | None) -> list:
-    """:func:`smooth_joints` of the joined G0 welds of paths that go on into each other,
-    their joints ``pinned``, each marked ``changed`` or not, and the pieces of each path
-    that changed given its ``deviation`` (both ways, from that path's own moves); a module
+    """For each chain of joined paths ``chains[k] (M_k, 2)`` (paths that go on into each
+    other): :func:`smooth_joints` of their joined G0 welds ``pieces[k]``, their joints
+    ``pinned[k]``, each piece marked ``changed`` or not, and the pieces of each path that
+    changed given its ``deviation`` (both ways, from that path's own moves); all chains'
+    stretches smoothed together, and all changed paths measured together; a module
     function, so that worker processes can run it."""
     chord_error = firmware_chord_error(mm_per_arc_segment, min_arc_segments)
-    pinned = set(pinned)
-    turns = joint_turns(pieces)
-    cuts = corner_cuts(turns)
-    # Only the stretches (between corners) that hold a kinked joint between paths: the
-    # welds' own stretches were smoothed where they could be.
-    stretches = [(a, b) for a, b in zip(cuts[:-1], cuts[1:])
-                 if any(pieces[k]["last"] in pinned and G1_JUMP / 2 <= turns[k] <= CORNER_ANGLE
-                        for k in range(a, b - 1))]
-    smoothed = dict(zip(stretches, smooth_joints_many([(pieces[a:b], points) for a, b in stretches], tol,
-                                                      max_radius=max_radius, chord_error=chord_error,
-                                                      pinned=[pinned] * len(stretches))))
-    out = []
-    for a, b in zip(cuts[:-1], cuts[1:]):
-        smooth = smoothed.get((a, b), pieces[a:b])
-        out += [dict(p, changed=p is not q) for p, q in zip(smooth, pieces[a:b])]
-    ends = [0, *sorted(pinned), len(points) - 1]
-    own = _each_paths(out, ends)
-    changed = [k for k, part in enumerate(own) if any(p["changed"] for p in part)]
-    for k, bound in zip(changed, deviations_both_ways([(own[k], points[ends[k]:ends[k + 1] + 1]) for k in changed],
-                                                      tol)):
-        own[k] = [dict(p, deviation=max(bound)) for p in own[k]]
-    return [p for part in own for p in part]
+    pinned = [set(joints) for joints in pinned]
+    cuts, jobs = [], []
+    for k, chain in enumerate(pieces):
+        turns = joint_turns(chain)
+        cuts.append(corner_cuts(turns))
+        # Only the stretches (between corners) that hold a kinked joint between paths: the
+        # welds' own stretches were smoothed where they could be.
+        jobs += [(k, a, b) for a, b in zip(cuts[k][:-1], cuts[k][1:])
+                 if any(chain[j]["last"] in pinned[k] and G1_JUMP / 2 <= turns[j] <= CORNER_ANGLE
+                        for j in range(a, b - 1))]
+    smoothed = dict(zip(jobs, smooth_joints_many([(pieces[k][a:b], chains[k]) for k, a, b in jobs], tol,
+                                                 max_radius=max_radius, chord_error=chord_error,
+                                                 pinned=[pinned[k] for k, _, _ in jobs])))
+    owns, measure = [], []
+    for k, (points, chain) in enumerate(zip(chains, pieces)):
+        out = []
+        for a, b in zip(cuts[k][:-1], cuts[k][1:]):
+            smooth = smoothed.get((k, a, b), chain[a:b])
+            out += [dict(p, changed=p is not q) for p, q in zip(smooth, chain[a:b])]
+        ends = [0, *sorted(pinned[k]), len(points) - 1]
+        owns.append(_each_paths(out, ends))
+        measure += [(k, n, points[ends[n]:ends[n + 1] + 1]) for n, part in enumerate(owns[k])
+                    if any(p["changed"] for p in part)]
+    for (k, n, _), bound in zip(measure, deviations_both_ways([(owns[k][n], points) for k, n, points in measure],
+                                                             tol)):
+        owns[k][n] = [dict(p, deviation=max(bound)) for p in owns[k][n]]
+    return [[p for part in own for p in part] for own in owns]
 
 
 def _each_paths(pieces: list[dict], offsets) -> list[list[dict]]:
