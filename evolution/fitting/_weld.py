@@ -733,8 +733,25 @@ def deviations_both_ways(chains: Sequence[tuple], tol: float) -> list[tuple[floa
             out[g] = (float(np.hypot(*(chain - verts[0]).T).max()) + sagitta + tol / 32, 0.0)
         else:
             several.append((g, list(pieces), verts))
-    if not several:
-        return out
+    # A few thousand moves a call: its candidate pairs (dense moves have dozens of
+    # samples within reach of a point) stay tens of megabytes.
+    start, moves = 0, 0
+    for end, (_, _, verts) in enumerate(several, 1):
+        moves += len(verts)
+        if moves >= _MEASURED_MOVES or end == len(several):
+            for (g, _, _), bounds in zip(several[start:end], _deviations_of(several[start:end], tol)):
+                out[g] = bounds
+            start, moves = end, 0
+    return out
+
+
+#: Moves measured together by one call of :func:`_deviations_of`.
+_MEASURED_MOVES = 4096
+
+
+def _deviations_of(several: list, tol: float) -> list[tuple[float, float]]:
+    """:func:`deviations_both_ways` of ``[(group, pieces, vertices (M, 2)), ...]``, M ≥ 2."""
+    out = []
     arrays = _piece_arrays([p for _, pieces, _ in several for p in pieces])
     piece_group = np.repeat(np.arange(len(several)), [len(pieces) for _, pieces, _ in several])
     moves = _line_arrays(np.concatenate([verts[:-1] for _, _, verts in several]),
@@ -745,8 +762,8 @@ def deviations_both_ways(chains: Sequence[tuple], tol: float) -> list[tuple[floa
     line, _, on_move, _ = _sampled(moves, step)
     to_pieces = _farthest(moves, arrays, cKDTree(chain), on_piece, step, tol, move_group, piece_group)
     to_moves = _farthest(arrays, moves, cKDTree(line), on_move, step, tol, piece_group, move_group)
-    for n, (g, _, _) in enumerate(several):
-        out[g] = (float(to_pieces[n]), float(to_moves[n]))
+    for n in range(len(several)):
+        out.append((float(to_pieces[n]), float(to_moves[n])))
     return out
 
 
