@@ -106,6 +106,36 @@ def test_real_paths_are_held_both_ways(name):
     assert bound[0] >= there - BRUTE_SLACK and bound[1] >= back - BRUTE_SLACK
 
 
+@pytest.mark.parametrize("name", ["small_feature_lobe.csv", "zigzag_hairpins.csv", "many_corners.csv"])
+def test_each_piece_is_checked_against_its_own_moves_from_above(name):
+    # The welder's check of each piece against its own stretch of moves, both ways, for
+    # runs it accepts and runs past them (whose pieces miss): never below the brute-force
+    # distances, and within tol / 4 of them where it holds the tolerance.
+    from evolution.fitting._weld import _ON_MOVES, _own_deviations, _piece, _runs_from
+
+    pts = _csv(name)[:, :2]
+    fractions = np.array((0.0,) + _ON_MOVES)
+    dense = (pts[:-1, None, :] + fractions[None, :, None] * (pts[1:] - pts[:-1])[:, None, :]).reshape(-1, 2)[1:]
+    owner = np.repeat(np.arange(len(pts) - 1), len(fractions))[1:]
+    vertex = np.tile(fractions == 0, len(pts) - 1)[1:]
+    pieces, firsts, lasts = [], [], []
+    for i in range(0, len(pts) - 3, 3):
+        for j in (i + 2, i + 3, min(i + 6, len(pts) - 1)):
+            ok, lam, side = _runs_from(pts, dense, owner, vertex, np.array([i]), np.array([[j]]), 4 * TOL,
+                                       math.inf, None, None)
+            if ok[0, 0]:
+                pieces.append(_piece(pts[i], pts[j], float(lam[0, 0]), float(side[0, 0]), i, j))
+                firsts.append(i)
+                lasts.append(j)
+    assert len(pieces) >= 5
+    bounds = _own_deviations(pieces, pts, firsts, lasts, TOL)
+    for piece, i, j, bound in zip(pieces, firsts, lasts, bounds):
+        truth = max(both_ways([piece], pts[i:j + 1]))
+        assert bound >= truth - BRUTE_SLACK
+        if bound <= TOL:
+            assert bound <= truth + TOL / 4 + 1e-4
+
+
 @pytest.mark.parametrize("shift", [0.5, 0.8, 0.95, 1.1])
 def test_the_both_ways_bound_is_tight_where_it_is_refined(shift):
     # The weld of the lobe moved by shift × tol: both distances come near or past tol,

@@ -570,10 +570,14 @@ def _own_deviations(pieces, pts: np.ndarray, firsts, lasts, tol: float) -> np.nd
         place = run[f[which]] + along * (run[l[which]] - run[f[which]])
         near = np.searchsorted(run, place, side="right") - 1
         k = np.clip(near[:, None] + np.arange(-1, 2), f[which][:, None], l[which][:, None] - 1)
-        gap = _to_segments(points[:, None, :], pts[k], pts[k + 1]).min(1)
+        gaps = _to_segments(points[:, None, :], pts[k], pts[k + 1])
+        nearest = np.argmin(gaps, 1)
+        gap, move = gaps[np.arange(len(gaps)), nearest], k[np.arange(len(gaps)), nearest]
         np.maximum.at(found, which, gap)
         half = 0.5 * width * length[which]
-        upper = gap + half
+        # The part's distance from its nearest move, in closed form where one applies.
+        upper = np.minimum(gap + half, _part_bounds(arrays, which, along - 0.5 * width, along + 0.5 * width,
+                                                    _line_arrays(pts[move], pts[move + 1]), np.arange(len(move))))
         split = ((upper > tol) | (upper > found[which] + tol / 8)) & (half > tol / 64)
         settled.append((which[~split], along[~split], width[~split], upper[~split]))
         which, along, width = which[split].repeat(2), along[split].repeat(2), 0.5 * width[split].repeat(2)
