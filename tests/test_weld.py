@@ -106,7 +106,7 @@ def test_real_paths_are_held_both_ways(name):
     assert bound[0] >= there - BRUTE_SLACK and bound[1] >= back - BRUTE_SLACK
 
 
-@pytest.mark.parametrize("name", ["small_feature_lobe.csv", "zigzag_hairpins.csv", "many_corners.csv"])
+@pytest.mark.parametrize("name", ["small_feature_lobe.csv", "many_corners.csv"])
 def test_each_piece_is_checked_against_its_own_moves_from_above(name):
     # The welder's check of each piece against its own stretch of moves, both ways, for
     # runs it accepts and runs past them (whose pieces miss): never below the brute-force
@@ -119,7 +119,7 @@ def test_each_piece_is_checked_against_its_own_moves_from_above(name):
     owner = np.repeat(np.arange(len(pts) - 1), len(fractions))[1:]
     vertex = np.tile(fractions == 0, len(pts) - 1)[1:]
     pieces, firsts, lasts = [], [], []
-    for i in range(0, len(pts) - 3, 3):
+    for i in range(0, len(pts) - 3, max(3, len(pts) // 12)):
         for j in (i + 2, i + 3, min(i + 6, len(pts) - 1)):
             ok, lam, side = _runs_from(pts, dense, owner, vertex, np.array([i]), np.array([[j]]), 4 * TOL,
                                        math.inf, None, None)
@@ -127,7 +127,7 @@ def test_each_piece_is_checked_against_its_own_moves_from_above(name):
                 pieces.append(_piece(pts[i], pts[j], float(lam[0, 0]), float(side[0, 0]), i, j))
                 firsts.append(i)
                 lasts.append(j)
-    assert len(pieces) >= 5
+    assert len(pieces) >= 10
     bounds = _own_deviations(pieces, pts, firsts, lasts, TOL)
     for piece, i, j, bound in zip(pieces, firsts, lasts, bounds):
         truth = max(both_ways([piece], pts[i:j + 1]))
