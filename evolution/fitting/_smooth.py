@@ -12,7 +12,9 @@ parameters and is G1 by construction; they are fitted to the stretch's vertices 
 points along its moves (each held by the piece its weld gave it), first by least squares,
 then by a smooth stand-in for the largest distance.  A stretch is replaced only where its
 chain is measured within ``tol`` both ways (:func:`deviation_both_ways`) and keeps to the
-radius and firmware limits; otherwise its G0 pieces stay.
+radius and firmware limits; otherwise its G0 pieces stay.  The stretches of many welds
+(:func:`smooth_joints_many`) are fitted together, one Levenberg–Marquardt for all the
+chains of a round, each with its own damping and stopping, and measured together.
 
 For a piece from ``a`` with unit tangent ``t`` to ``b`` (chord ``c = b − a``), the
 curvature is ``κ = 2 (t × c) / |c|²``, the end tangent is ``t`` reflected in the chord,
@@ -137,8 +139,8 @@ def _chain_residuals(x: np.ndarray, problem: dict, tol: float, power: int, jacob
     curvature ``κ``: ``2f / (1 + √(1 + 2κf))``, ``f = κ|q|²/2 − q·n``, ``q = p − J``),
     then a closed chain's seam (the sine of its turn there, ``_SEAM`` tol a ``G1_JUMP``),
     then each piece's bend (the sine of half its sweep, as much), each to the ``power``
-    (sign kept) and weighted (a bend's weight zero but where a piece must be straight); with ``jacobian``, also their
-    derivatives ``(S, R, M)`` in ``x``."""
+    (sign kept) and weighted (a bend's weight zero but where a piece must be straight);
+    with ``jacobian``, also their derivatives ``(S, R, M)`` in ``x``."""
     counts, owner = problem["counts"], problem["owner"]
     joints, chords, squares, sign, phi, theta = _chains(x, problem["start"], problem["end"], counts)
     chains, size = x.shape

@@ -50,7 +50,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-__all__ = ["deviation_both_ways", "deviations_both_ways", "limit_broken", "sample_pieces", "weld_polyline", "weld_polylines"]
+__all__ = ["deviation_both_ways", "deviations_both_ways", "limit_broken", "sample_pieces", "weld_polyline",
+           "weld_polylines"]
 
 #: Arcs within this angle of a semicircle are not tried (their circles are centred on the
 #: chord, where the family's parameter λ runs off to infinity); two pieces make them.
