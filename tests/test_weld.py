@@ -693,6 +693,15 @@ def test_the_chain_residuals_are_distances_from_each_piece_circle():
     assert np.allclose(r[:, 26:], problem["weight"][:, 26:] * heavy * np.sin(phi - theta), rtol=1e-12, atol=0)
 
 
+def test_a_chain_whose_system_cannot_be_solved_fails_alone():
+    from evolution.fitting import _smooth
+
+    matrices = np.stack([np.eye(2), np.zeros((2, 2)), 2 * np.eye(2)])
+    step, solved = _smooth._solved(matrices, np.ones((3, 2)))
+    assert solved.tolist() == [True, False, True]
+    assert np.allclose(step[[0, 2]], [[1.0, 1.0], [0.5, 0.5]])
+
+
 def test_the_chain_is_tangent_continuous_as_reflections_make_it():
     from evolution.fitting import _smooth
 

@@ -291,11 +291,9 @@ def _least_squares(problem: dict, x: np.ndarray, tol: float, power: int, xtol: f
     while active.any():
         i = np.flatnonzero(active)
         damped = a[i] + mu[i, None, None] * eye + (~free[i])[:, :, None] * eye
-        try:
-            step = np.linalg.solve(damped, -g[i][..., None])[..., 0] * free[i]
-        except np.linalg.LinAlgError:
-            finite[i] = active[i] = False
-            break
+        step, solved = _solved(damped, -g[i])
+        step *= free[i]
+        finite[i[~solved]] = False
         trial = x[i] + step * scale[i]
         rows = {key: value[i] for key, value in problem.items()}
         r_trial = _chain_residuals(trial, rows, tol, power)
@@ -323,6 +321,21 @@ def _least_squares(problem: dict, x: np.ndarray, tol: float, power: int, xtol: f
         done |= better & (np.abs(g[i]).max(1) <= gtol)
         active[i[done]] = False
     return x, r, finite
+
+
+def _solved(matrices: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The solutions ``(S, M)`` of the systems ``matrices (S, M, M)``, ``rhs (S, M)``, and
+    which could be solved ``(S,)``: one that cannot fails alone, not its batch."""
+    try:
+        return np.linalg.solve(matrices, rhs[..., None])[..., 0], np.ones(len(rhs), bool)
+    except np.linalg.LinAlgError:
+        out, ok = np.zeros_like(rhs), np.ones(len(rhs), bool)
+        for s in range(len(rhs)):
+            try:
+                out[s] = np.linalg.solve(matrices[s], rhs[s])
+            except np.linalg.LinAlgError:
+                ok[s] = False
+        return out, ok
 
 
 def _pieces(joints, tangents, curvatures, firsts, lasts) -> list[dict]:
@@ -501,9 +514,11 @@ def smooth_joints_many(welds: Sequence[tuple], tol: float, *, corner_angle: floa
                        max_radius: float = math.inf, chord_error: Callable | None = None,
                        closed: Sequence[bool] | None = None, pinned: Sequence | None = None) -> list[list[dict]]:
     """:func:`smooth_joints` of each of many welds ``[(pieces, points (M_k, 2)), ...]``
-    (``closed[k]``, ``pinned[k]`` each weld's), each the same as alone: every stretch's
-    chain is fitted on its own, and the chains of all welds tried in a round are measured
-    both ways together (a stretch is small, and its check's fixed cost was most of it)."""
+    (``closed[k]``, ``pinned[k]`` each weld's), each the same as alone (to rounding): the
+    chains of all welds tried in a round are fitted by one least squares, each with its
+    own damping, acceptance and stopping (:func:`_least_squares`), and measured both ways
+    together (a stretch is small, and its own fit's and check's fixed costs were most of
+    them)."""
     closed = [False] * len(welds) if closed is None else list(closed)
     pinned = [()] * len(welds) if pinned is None else list(pinned)
     limits = dict(max_radius=max_radius, chord_error=chord_error)

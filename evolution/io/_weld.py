@@ -401,19 +401,13 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
     welded = [i for i, moves in enumerate(lines) if moves >= 2]
     # Whole batches of paths a task, each welded as one (the paths are small: one at a
     # time, the run search's fixed cost was most of a weld).
-    cores = (os.cpu_count() or 1) if workers is None else int(workers)
-    batches = [[welded[k] for k in batch] for batch in _batches([vertices[i] for i in welded], cores)]
-    for batch, pieces in zip(batches, fit_many(_weld_g0, [[vertices[i] for i in batch] for batch in batches],
-                                               workers=workers, progress=False,
-                                               each=[{"moves": [lines[i] for i in batch],
-                                                      "loop": [loops[i] for i in batch]} for batch in batches],
-                                               tol=inner, line_tol=line_tol, max_radius=max_radius,
-                                               mm_per_arc_segment=mm_per_arc_segment,
-                                               min_arc_segments=min_arc_segments)):
-        if isinstance(pieces, BaseException):
-            raise pieces
-        for i, (weld, plain) in zip(batch, pieces):
-            g0[i], unsmoothed[i] = weld, plain
+    for i, (weld, plain) in zip(welded, _in_batches(_weld_g0, [vertices[i] for i in welded], workers,
+                                                    dict(moves=[lines[i] for i in welded],
+                                                         loop=[loops[i] for i in welded]), tol=inner,
+                                                    line_tol=line_tol, max_radius=max_radius,
+                                                    mm_per_arc_segment=mm_per_arc_segment,
+                                                    min_arc_segments=min_arc_segments)):
+        g0[i], unsmoothed[i] = weld, plain
     pairs = _continuing_pairs(program)
     across = _smoothed_across(pairs, vertices, g0, workers, digits, tol=inner, max_radius=max_radius,
                               mm_per_arc_segment=mm_per_arc_segment, min_arc_segments=min_arc_segments)
@@ -533,11 +527,10 @@ def weld_gcode(source, target=None, *, tol: float = 0.025, fit: Callable | None 
             chosen[index] = None
         still: list[int] = []
         text = "".join(_rewrite(chosen, program, None, digits, still))
-        for index in set(longer) | set(still):
-            if index in still or chosen[index] is None:
-                moves = welds[index].moves_in
-                welds[index] = PathWeld(index, welds[index].feature, "kept", "no fewer bytes", moves, moves, 0, 0.0)
-                chosen[index] = None
+        for index in {i for i in longer if chosen[i] is None} | set(still):
+            moves = welds[index].moves_in
+            welds[index] = PathWeld(index, welds[index].feature, "kept", "no fewer bytes", moves, moves, 0, 0.0)
+            chosen[index] = None
     for a, b in pairs:
         if chosen[a] is None and chosen[b] is None:
             continue                                  # the program's own joint
@@ -567,6 +560,26 @@ def _weld_g0(paths: list, *, tol: float, line_tol: float | None, moves: list, lo
                                                       max_radius=max_radius, chord_error=chord_error,
                                                       closed=[loop[k] for k in shorter])):
         out[k] = (pieces, welds[k] if any(p is not q for p, q in zip(pieces, welds[k])) else None)
+    return out
+
+
+def _in_batches(function: Callable, sets: list, workers, each: dict, **options) -> list:
+    """``function(sets_of_a_batch, **each_of_its_sets, **options)`` (a module function
+    taking a list of point sets and, for each option in ``each``, a list of one value per
+    set; returning one result per set) on whole batches of ``sets`` a task
+    (:func:`~._many._batches`, through :func:`~._many.fit_many` on ``workers``): one
+    result per set, in order; an error a task raised is raised here."""
+    cores = (os.cpu_count() or 1) if workers is None else int(workers)
+    batches = _batches(sets, cores)
+    out: list = [None] * len(sets)
+    for batch, results in zip(batches, fit_many(function, [[sets[k] for k in batch] for batch in batches],
+                                                workers=workers, progress=False,
+                                                each=[{key: [value[k] for k in batch] for key, value in each.items()}
+                                                      for batch in batches], **options)):
+        if isinstance(results, BaseException):
+            raise results
+        for k, result in zip(batch, results):
+            out[k] = result
     return out
 
 
@@ -623,18 +636,8 @@ def _smoothed_across(pairs: list, vertices: list, g0: list, workers, digits: int
                                  for i, o in zip(run, offsets) for p in chains[i]],
                          pinned=[int(o) for o in offsets[1:-1]]))
     # Whole batches of chains a task, smoothed and measured together.
-    cores = (os.cpu_count() or 1) if workers is None else int(workers)
-    batches = _batches(sets, cores)
-    results: list = [None] * len(sets)
-    for batch, smoothed in zip(batches, fit_many(_smooth_joined, [[sets[k] for k in batch] for batch in batches],
-                                                 workers=workers, progress=False,
-                                                 each=[{"pieces": [each[k]["pieces"] for k in batch],
-                                                        "pinned": [each[k]["pinned"] for k in batch]}
-                                                       for batch in batches], **limits)):
-        if isinstance(smoothed, BaseException):
-            raise smoothed
-        for k, pieces in zip(batch, smoothed):
-            results[k] = pieces
+    results = _in_batches(_smooth_joined, sets, workers, dict(pieces=[job["pieces"] for job in each],
+                                                              pinned=[job["pinned"] for job in each]), **limits)
     for run, job, offsets, pieces in zip(jobs, each, starts, results):
         # Taken only where fewer joints are kinks as written: the printed digits move a
         # small arc's tangents by more than G1_JUMP (an arc of radius 0.1 mm from a move
