@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import numpy as np
 import pytest
 import torch
 
@@ -92,6 +93,31 @@ def test_circle_fit_recovers_a_circle_in_space_and_a_line():
     _, r, _, dev, direction = evolution.circle_fit(line)
     assert math.isinf(float(r)) and float(dev.max()) < 1e-12
     torch.testing.assert_close(direction, torch.tensor([1.0, 2.0, -1.0], dtype=F64) / math.sqrt(6))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_circle_fit_of_noisy_points_is_the_geometric_least_squares_circle(dim):
+    # The reference: scipy's least squares on the points' distances to a circle (in the
+    # best plane for d = 3), from the true circle.  The fit stops after four Gauss–Newton
+    # steps, which on noisy points converge linearly: agreement to 1e-7 of the size.
+    import scipy.optimize
+    g = torch.Generator().manual_seed(dim)
+    th = torch.linspace(0.3, 1.9, 25, dtype=F64)
+    flat = torch.stack([2.5 * torch.cos(th), 2.5 * torch.sin(th)], 1) + 0.01 * torch.randn(25, 2, generator=g, dtype=F64)
+    if dim == 2:
+        pts, plane = flat, torch.eye(2, dtype=F64)
+    else:
+        plane = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=F64))[0][:, :2]
+        pts = flat @ plane.T + torch.tensor([0.5, -1.0, 2.0], dtype=F64)
+    centre, radius, _, deviation, _ = evolution.circle_fit(pts)
+    uv = ((pts - pts.mean(0)) @ plane).numpy()
+    ref = scipy.optimize.least_squares(lambda x: np.hypot(*(uv - x[:2]).T) - x[2],
+                                       np.array([*(-pts.mean(0) @ plane).tolist(), 2.5]),
+                                       xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    ref_centre = pts.mean(0) + torch.as_tensor(ref[:2]) @ plane.T
+    assert abs(float(radius) - ref[2]) < 1e-7 * ref[2]
+    assert float((centre - ref_centre).norm()) < 1e-7 * ref[2]
+    assert float(deviation.max()) == pytest.approx(float(np.abs(np.hypot(*(uv - ref[:2]).T) - ref[2]).max()), abs=1e-7 * ref[2])
 
 
 def test_runs_of_a_slicer_rounded_rectangle_are_its_arcs_and_lines():

@@ -50,31 +50,34 @@ def _windows(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray):
     return seq[index], offsets < count[:, None]
 
 
-def _solve3(m: np.ndarray, r: np.ndarray):
-    """``m x = r`` for symmetric ``m (B, 3, 3)``, by Cramer's rule (numpy's batched
-    solve checks more than it computes on 3 × 3); ``ok (B,)`` where well conditioned."""
-    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
-    m11, m12, m22 = m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
+def _solve3(m00, m01, m02, m11, m12, m22, r0, r1, r2):
+    """``m x = r`` for symmetric 3 × 3 systems given by their entries, each ``(B,)``, by
+    Cramer's rule (numpy's batched solve checks more than it computes on 3 × 3):
+    ``x (B, 3)`` and ``ok (B,)`` where well conditioned."""
     c00, c01, c02 = m11 * m22 - m12 * m12, m02 * m12 - m01 * m22, m01 * m12 - m02 * m11
     c11, c12, c22 = m00 * m22 - m02 * m02, m01 * m02 - m00 * m12, m00 * m11 - m01 * m01
     det = m00 * c00 + m01 * c01 + m02 * c02
     scale = np.maximum(np.maximum(np.abs(m00), np.abs(m11)), np.abs(m22))
-    r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         x = np.stack([c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
                       c02 * r0 + c12 * r1 + c22 * r2], 1) / det[:, None]
     return x, np.abs(det) > 1e-12 * scale * scale * scale
 
 
-def _least_squares(a: np.ndarray, b: np.ndarray, mask: np.ndarray, wanted: np.ndarray) -> np.ndarray:
-    """``argmin |a x − b|`` over the rows in ``mask`` for each of ``a (B, L, 3)``,
-    ``b (B, L)`` (rows outside the mask zero), by the normal equations; the
-    minimum-norm solution where they are ill conditioned and the solution is
-    ``wanted (B,)``."""
-    at = np.swapaxes(a, 1, 2)
-    x, ok = _solve3(at @ a, (at @ b[..., None])[..., 0])
-    for i in np.flatnonzero(~ok & wanted):
-        x[i] = np.linalg.lstsq(a[i][mask[i]], b[i][mask[i]], rcond=None)[0]
+def _least_squares(g0: np.ndarray, g1: np.ndarray, sign: float, b: np.ndarray, count: np.ndarray,
+                   mask: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """``argmin |a x − b|`` for each run ``j`` of the design with columns ``g0[:, j],
+    g1[:, j]`` and ``sign`` on its rows in ``mask (L, B)`` (``g0, g1, b (L, B)`` zero
+    outside the mask, ``count (B,)`` its rows), by the normal equations; the
+    minimum-norm solution where they are ill conditioned and the solution is ``wanted
+    (B,)``.  The sums run over the first axis, which numpy adds in order: trailing
+    padding then changes nothing."""
+    x, ok = _solve3((g0 * g0).sum(0), (g0 * g1).sum(0), sign * g0.sum(0), (g1 * g1).sum(0),
+                    sign * g1.sum(0), count, (g0 * b).sum(0), (g1 * b).sum(0), sign * b.sum(0))
+    for j in np.flatnonzero(~ok & wanted):
+        rows = mask[:, j]
+        a = np.stack([g0[rows, j], g1[rows, j], np.full(int(rows.sum()), float(sign))], 1)
+        x[j] = np.linalg.lstsq(a, b[rows, j], rcond=None)[0]
     return x
 
 
@@ -134,78 +137,104 @@ def _fit_circles(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line
     overhead, so they are fitted together, and in a batch of fits
     (:func:`evolution.engine.run_batch`) the calls of every fit with runs of the same
     padded length are one call (``_circle_fits``): each run's fit is row-wise, the same
-    whatever runs share the call.
+    whatever runs share the call.  The work is on one ``(L, B)`` array per coordinate
+    (numpy's loops over a last axis of two or three are several times slower), whose
+    sums over the points run in order, so that a run's padding changes nothing.
 
     Returns ``(centre (B, d), radius (B,), normal (B, d) or (B, 1), deviation (B, L),
     direction (B, d))`` as numpy arrays, deviations zero outside the mask.
     """
     count_b, width, d = points.shape
-    w = mask.astype(np.float64)
-    count = w.sum(1)
-    centroid = (points * w[..., None]).sum(1) / count[:, None]
-    rel = (points - centroid[:, None]) * w[..., None]
+    rows = np.arange(count_b)
+    inside = np.ascontiguousarray(mask.T)
+    w = inside.astype(np.float64)                                             # (L, B)
+    count = w.sum(0)
+    last = count.astype(np.int64) - 1
+    planes = np.ascontiguousarray(np.moveaxis(points, 0, 2))                  # (L, d, B)
+    centroid = np.stack([(planes[:, k] * w).sum(0) for k in range(d)], 1) / count[:, None]
+    rel = [(planes[:, k] - centroid[:, k]) * w for k in range(d)]
     if d == 3:
         # The best plane: its axes are the principal directions (a right-handed frame, so
         # that turning about the normal has the sense seen in-plane).
-        _, vectors = np.linalg.eigh(np.swapaxes(rel, 1, 2) @ rel)
+        scatter = np.empty((count_b, 3, 3))
+        for i in range(3):
+            for j in range(i, 3):
+                scatter[:, i, j] = scatter[:, j, i] = (rel[i] * rel[j]).sum(0)
+        _, vectors = np.linalg.eigh(scatter)
         e1, e2 = vectors[:, :, 2], vectors[:, :, 1]
         plane_normal = np.cross(e1, e2)
-        axes = np.stack([e1, e2], 2)                                  # (B, 3, 2)
-        uv = rel @ axes
-        off_plane = _row_norms(rel - uv @ np.swapaxes(axes, 1, 2))
+        u = rel[0] * e1[:, 0] + rel[1] * e1[:, 1] + rel[2] * e1[:, 2]
+        v = rel[0] * e2[:, 0] + rel[1] * e2[:, 1] + rel[2] * e2[:, 2]
+        off2 = sum((rel[k] - u * e1[:, k] - v * e2[:, k]) ** 2 for k in range(3))
     else:
-        axes = np.broadcast_to(np.eye(2), (count_b, 2, 2))
-        uv, off_plane, plane_normal = rel, np.zeros((count_b, width)), None
-    # The line: principal axis of the in-plane coordinates, from the first point to the last.
-    last = points[np.arange(count_b), count.astype(np.int64) - 1]
-    chord = ((last - points[:, 0])[:, None] @ axes)[:, 0]
-    _, vectors = np.linalg.eigh(np.swapaxes(uv, 1, 2) @ uv)
-    line_dir = np.where((count <= 2)[:, None], chord, vectors[:, :, 1])
-    line_dir = line_dir / np.maximum(_row_norms(line_dir), 1e-300)[:, None]
-    line_dir = np.where(((line_dir * chord).sum(1) < 0)[:, None], -line_dir, line_dir)
-    world_dir = (axes @ line_dir[..., None])[..., 0]
-    across = uv - (uv @ line_dir[..., None]) * line_dir[:, None]
-    line_dev = np.sqrt(_row_norms(across) ** 2 + off_plane ** 2) * w
-    line_max = line_dev.max(1)
-    scale = np.maximum(_row_norms(uv).max(1), 1e-300)
+        u, v = rel
+        off2 = 0.0
+    # The line: principal axis of the in-plane coordinates (the larger eigenvector of
+    # their 2 × 2 scatter, in closed form), from the first point to the last.
+    chord_u, chord_v = u[last, rows] - u[0], v[last, rows] - v[0]
+    suu, suv, svv = (u * u).sum(0), (u * v).sum(0), (v * v).sum(0)
+    top = 0.5 * (suu + svv) + np.sqrt((0.5 * (suu - svv)) ** 2 + suv * suv)
+    wide = suu >= svv
+    dir_u, dir_v = np.where(wide, top - svv, suv), np.where(wide, suv, top - suu)
+    length = np.sqrt(dir_u * dir_u + dir_v * dir_v)
+    chord_only = (count <= 2) | ~(length > 0)
+    dir_u, dir_v = np.where(chord_only, chord_u, dir_u), np.where(chord_only, chord_v, dir_v)
+    length = np.sqrt(dir_u * dir_u + dir_v * dir_v)
+    # Three or more points all in one place: any direction (the second axis, as eigh
+    # gives it); two: none.
+    spread = (length > 0) | (count <= 2)
+    dir_u, dir_v = np.where(spread, dir_u, 0.0), np.where(spread, dir_v, 1.0)
+    length = np.where(length > 0, length, 1.0)
+    flip = np.where(dir_u * chord_u + dir_v * chord_v < 0, -1.0, 1.0) / length
+    dir_u, dir_v = dir_u * flip, dir_v * flip
+    along = u * dir_u + v * dir_v
+    across_u, across_v = u - along * dir_u, v - along * dir_v
+    line_dev = np.sqrt(across_u * across_u + across_v * across_v + off2) * w
+    line_max = line_dev.max(0)
+    scale = np.maximum(np.sqrt(u * u + v * v).max(0), 1e-300)
     # Collinear to rounding: a line (a circle through them would be one of huge radius).
     line = (count < 3) | (line_max <= np.maximum(line_tol, 1e-13 * scale))
-    x = uv / scale[:, None, None]
-    design = np.concatenate([x, np.ones((count_b, width, 1))], 2) * w[..., None]
-    sol = _least_squares(design, -_row_dot(x, x) * w, mask, ~line)
-    centre = -0.5 * sol[:, :2]
-    radius2 = (centre * centre).sum(1) - sol[:, 2]
+    xu, xv = u / scale, v / scale
+    sol = _least_squares(xu, xv, 1.0, -(xu * xu + xv * xv), count, inside, ~line)
+    cu, cv = -0.5 * sol[:, 0], -0.5 * sol[:, 1]
+    radius2 = cu * cu + cv * cv - sol[:, 2]
     line |= ~(radius2 > 0) | ~np.isfinite(radius2)
     radius = np.sqrt(np.where(line, 1.0, radius2))
     moving = ~line
     for _ in range(iterations):  # geometric Gauss–Newton on (centre, radius)
         if not moving.any():
             break
-        diff = x - centre[:, None]
-        dist = np.maximum(_row_norms(diff), 1e-300)
-        jac = np.concatenate([-diff / dist[..., None], -np.ones((count_b, width, 1))], 2) * w[..., None]
-        step = _least_squares(jac, (radius[:, None] - dist) * w, mask, moving)
+        du, dv = xu - cu, xv - cv
+        dist = np.maximum(np.sqrt(du * du + dv * dv), 1e-300)
+        step = _least_squares(-du / dist * w, -dv / dist * w, -1.0, (radius - dist) * w, count, inside,
+                              moving)
         moving &= np.isfinite(step).all(1)
         step = np.where(moving[:, None], step, 0.0)
-        centre, radius = centre + step[:, :2], radius + step[:, 2]
+        cu, cv, radius = cu + step[:, 0], cv + step[:, 1], radius + step[:, 2]
         # Gauss–Newton converges quadratically: after a step of 1e-8 (of the run's
         # size) the circle is exact to rounding, and a further step changes nothing.
         moving &= np.abs(step).max(1) >= 1e-8
     radius = np.abs(radius)
-    in_plane = np.abs(_row_norms(x - centre[:, None]) - radius[:, None]) * scale[:, None]
-    circle_dev = np.sqrt(in_plane ** 2 + off_plane ** 2) * w
-    line |= ~np.isfinite(circle_dev).all(1) | ~(circle_dev.max(1) < line_max)
-    centre_uv = centre * scale[:, None]
+    du, dv = xu - cu, xv - cv
+    in_plane = np.abs(np.sqrt(du * du + dv * dv) - radius) * scale
+    circle_dev = np.sqrt(in_plane * in_plane + off2) * w
+    line |= ~np.isfinite(circle_dev).all(0) | ~(circle_dev.max(0) < line_max)
+    cu, cv = cu * scale, cv * scale
     # Sense of turning: the sign of the signed area swept about the centre.
-    rel_c = uv - centre_uv[:, None]
-    pairs = w[:, :-1] * w[:, 1:]
-    turn = ((rel_c[:, :-1, 0] * rel_c[:, 1:, 1] - rel_c[:, :-1, 1] * rel_c[:, 1:, 0]) * pairs).sum(1)
+    ru, rv = u - cu, v - cv
+    turn = ((ru[:-1] * rv[1:] - rv[:-1] * ru[1:]) * (w[:-1] * w[1:])).sum(0)
     sense = np.where(turn >= 0, 1.0, -1.0)
-    normal = plane_normal * sense[:, None] if d == 3 else sense[:, None]
-    centre_world = centroid + (axes @ centre_uv[..., None])[..., 0]
+    if d == 3:
+        normal = plane_normal * sense[:, None]
+        centre_world = centroid + e1 * cu[:, None] + e2 * cv[:, None]
+        world_dir = e1 * dir_u[:, None] + e2 * dir_v[:, None]
+    else:
+        normal = sense[:, None]
+        centre_world = centroid + np.stack([cu, cv], 1)
+        world_dir = np.stack([dir_u, dir_v], 1)
+    deviation = np.where(line, line_dev, circle_dev).T
     return (np.where(line[:, None], centroid, centre_world), np.where(line, np.inf, radius * scale),
-            np.where(line[:, None], 0.0, normal), np.where(line[:, None], line_dev, circle_dev),
-            world_dir)
+            np.where(line[:, None], 0.0, normal), np.ascontiguousarray(deviation), world_dir)
 
 
 _circle_fits = batched(_fits_key, _fits_stack)(_fit_circles)
