@@ -482,10 +482,61 @@ def _joint_offsets(family: ArcSplineFamily, s: Tensor, merges: list[tuple[int, i
     return _signed_offset(joint, *(x[target] for x in circles))
 
 
+def _joint_offsets_and_jacobian(family: ArcSplineFamily, s: Tensor,
+                                merges: list[tuple[int, int]]) -> tuple[Tensor, Tensor]:
+    """:func:`_joint_offsets` ``(E,)`` of a planar curve and their Jacobian ``(E, P)``, written out:
+    the joint's derivatives by its biarc's local parameters
+    (:func:`~arcsplines._geometry.biarc_derivatives`), and the target circle's own by its
+    primary's.  A primary with half chord ``L = h²`` and control height ``k`` lies on the
+    circle about ``m − (L²/k) u2`` of radius ``L √(k² + L²) / |k|``; a line primary
+    (:func:`_primary_circles`' ``is_line``) gives the offset ``u2 · (p − m)``."""
+    d, q, n = family.dim, family.q, family.primaries
+    m, h, k, w, ell = family.split(s)
+    (a, c, b, _), circles = _primary_circles(family, s)
+    i = torch.tensor([x[0] for x in merges], device=s.device)
+    nxt = (i + 1) % n
+    target = torch.where(torch.tensor([x[1] for x in merges], device=s.device) == 0, i, nxt)
+    count, width = i.shape[0], 2 * q + 1
+    gp = geo.primary_derivatives(m, h, k, w, family.frames)                  # (n, 3d+1, q)
+    pad = gp.new_zeros(count, d, q + 1)
+    dell = gp.new_zeros(count, width)
+    dell[:, q] = 1.0
+    gb = geo.biarc_derivatives(b[i], c[i], a[nxt], c[nxt], ell[i],
+                               torch.cat([gp[i, 2 * d:3 * d], pad], -1), torch.cat([gp[i, d:2 * d], pad], -1),
+                               torch.cat([pad, gp[nxt, :d]], -1), torch.cat([pad, gp[nxt, d:2 * d]], -1), dell)
+    joint = geo.biarc_controls(b[i], c[i], a[nxt], c[nxt], ell[i])[1]
+    d_joint = gb[:, 0, 2 * d:3 * d]                                           # (E, d, 2q+1)
+    mt, ht, kt = m[target], h[target], k[target]
+    u1, u2 = geo.rotate_axes(family.frames[target], w[target])
+    line = circles[5][target]
+    half = ht * ht
+    safe_k = torch.where(line, torch.ones_like(kt), kt)
+    towards = joint - mt + (half * half / safe_k)[:, None] * u2                # p − centre
+    normal = geo._unit(towards)
+    root = torch.sqrt(safe_k * safe_k + half * half)
+    circle_by = torch.cat([-normal, (4 * ht * half / safe_k * geo._dot(normal, u2)
+                                     - 2 * ht * (safe_k * safe_k + 2 * half * half) / (safe_k.abs() * root))[:, None],
+                           (-half * half / (safe_k * safe_k) * geo._dot(normal, u2)
+                            + half ** 3 * torch.sign(safe_k) / (safe_k * safe_k * root))[:, None],
+                           (-half * half / safe_k * geo._dot(normal, u1))[:, None]], 1)
+    line_by = torch.cat([-u2, torch.zeros_like(u2), (-geo._dot(u1, joint - mt))[:, None]], 1)
+    by_target = torch.where(line[:, None], line_by, circle_by)                 # (E, q)
+    by_joint = torch.where(line[:, None], u2, normal)
+    local = (by_joint[:, :, None] * d_joint).sum(1)                             # (E, 2q+1)
+    out = s.new_zeros(count, family.num_params)
+    rows = torch.arange(count, device=s.device)[:, None]
+    out.index_put_((rows.expand(count, width), family._biarc_index()[i]), local, accumulate=True)
+    columns = family.primary_offsets()[target][:, None] + torch.arange(q, device=s.device)
+    out.index_put_((rows.expand(count, q), columns), by_target, accumulate=True)
+    return _signed_offset(joint, *(x[target] for x in circles)), out
+
+
 def merge_constraint(merges: list[tuple[int, int]]):
     """The joints of ``merges`` on their circles as ``equality(family, s) -> (c (E,),
-    G (E, P))``: their offsets and the offsets' Jacobian."""
+    G (E, P))``: their offsets and the offsets' Jacobian (written out in the plane)."""
     def equality(family, s):
+        if family.dim == 2:
+            return _joint_offsets_and_jacobian(family, s, merges)
         jac = torch.autograd.functional.jacobian(lambda x: _joint_offsets(family, x, merges), s)
         return _joint_offsets(family, s, merges).detach(), jac.detach().reshape(len(merges), -1)
     return equality

@@ -162,6 +162,28 @@ def test_written_out_jacobian_matches_autograd_off_the_chart_anchors(case):
     torch.testing.assert_close(family.jacobian(s, t).dense(), reference, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("lines", [False, True], ids=["arcs", "line primaries"])
+def test_merge_constraints_written_out_jacobian_matches_autograd(lines):
+    # The joints of merges held on their circles (polish_merges' constraint rows): every
+    # biarc, either side, off its fitted state; with line primaries (k = 0) too.
+    from arcsplines import _merge
+    from experiments.toolpath_shapes import TOL, slicer_arc_chain
+    g = torch.Generator().manual_seed(1)
+    fitted = [fit(slicer_arc_chain(40, seed=seed), tol=TOL, warn=False) for seed in (2, 3, 7)]
+    for result in fitted:
+        family = result.curve.family
+        s = torch.cat([x.detach().flatten() for x in result.curve.parameters()])
+        s = s + 1e-3 * torch.randn(s.shape, generator=g, dtype=F64) * family.parameter_scale(s)
+        if lines:
+            s[family.primary_offsets()[0::2] + family.dim + 1] = 0.0
+        merges = [(i, side) for i in range(family.num_biarcs) for side in (0, 1)]
+        assert merges and (not lines or bool(_merge._primary_circles(family, s)[1][5].any()))
+        value, jacobian = _merge._joint_offsets_and_jacobian(family, s, merges)
+        reference = torch.autograd.functional.jacobian(lambda x: _merge._joint_offsets(family, x, merges), s)
+        assert torch.equal(value, _merge._joint_offsets(family, s, merges))
+        torch.testing.assert_close(jacobian, reference, rtol=1e-10, atol=1e-12 * float(reference.abs().max()))
+
+
 def test_rotation_chart_is_regular_for_planar_arcs():
     """In the xy-plane every arc has β = 0, where zxz angles are singular; the chart's
     derivative with respect to w has full rank there."""

@@ -57,6 +57,8 @@ _CREEP_STEPS = 3
 # Rows whose residual is at least this fraction of the largest enter the program.
 _ACTIVE = 0.5
 _SMALLEST_RADIUS = 1e-9
+#: What :func:`_program` returns where the constraints cannot be met within the region.
+_INFEASIBLE = object()
 # Rounds by which the free columns grow from those of the rows over the target.
 _GROW = 2
 # Curves of up to this many parameters move all of them.
@@ -196,7 +198,7 @@ def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float, 
     small cost on the step, and, with ``equality = (c (E,), G (E, P))``, the linearised
     constraints ``c + G δ = 0``.  Returns the step ``(P,)`` (zero outside the free
     columns) or ``None`` where HiGHS fails (or the constraints cannot be met within the
-    trust region)."""
+    trust region; ``_INFEASIBLE`` where they cannot, which no smaller region mends)."""
     columns, column_region, touching, row_region, count = regions
     ea, aa = e[touching], a[touching][:, columns]
     # In units of each region's largest residual: HiGHS's tolerances are absolute, and
@@ -239,7 +241,7 @@ def _program(e: np.ndarray, a: scipy.sparse.csr_matrix, regions, radius: float, 
     lp = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ds",
                  options={"presolve": False})
     if lp.status != 0:
-        return None
+        return _INFEASIBLE if lp.status == 2 else None
     step = np.zeros(a.shape[1])
     step[columns] = lp.x[:params] - lp.x[params:2 * params]
     return step
@@ -375,6 +377,10 @@ def minimax_polish(family, s: Tensor, data: Tensor, steps: int, *, target: float
             constraint = (c.double().cpu().numpy(), (g * scale).double().cpu().numpy())
         while radius >= _SMALLEST_RADIUS and taken is None:
             step = _program(e, a, regions, radius, constraint)
+            if step is _INFEASIBLE or (step is not None and not step.any()):
+                # No step within this trust region, or none that lowers the largest
+                # residual to first order: a smaller region offers neither.
+                break
             full = None if step is None else trial_state(step)
             if full is not None and full[3].max() < now.max() and stray(*full[:2], full[4]) <= allowed:
                 taken = full
