@@ -152,16 +152,14 @@ def _best_biarc_lengths(data_seq: Tensor, spans, before, after, guess) -> Tensor
     ex = lambda x: x[:, None].expand(count, k, *x.shape[1:])
     b, c, a_next, c_next = before[2], before[1], after[0], after[1]
     big_a, joint, big_c, lhat, w1, w2 = geo.biarc_controls(ex(b), ex(c), ex(a_next), ex(c_next), ell)
-    q = pts[:, None]                                                           # (B, 1, L, d)
-
-    def distance(a, cc, bb, w):
-        a, cc, bb, w = a[:, :, None], cc[:, :, None], bb[:, :, None], w[:, :, None]
-        u = geo.closest_parameter(q, a, cc, bb, w)
-        return (geo.evaluate(a, cc, bb, w, u) - q).norm(dim=-1)
-
-    dist = torch.minimum(distance(ex(b), big_a, joint, w1), distance(joint, big_c, ex(a_next), w2))
-    for arc in (before, after):
-        dist = torch.minimum(dist, distance(*(ex(x) for x in arc)))
+    # Each point's distance to the nearest of four arcs: the biarc's two and the
+    # primaries beside it, in one call (a call's cost is what counts at these sizes).
+    arcs = ((ex(b), big_a, joint, w1), (joint, big_c, ex(a_next), w2),
+            tuple(ex(x) for x in before), tuple(ex(x) for x in after))
+    a, cc, bb, w = (torch.stack([arc[j] for arc in arcs], 2)[:, :, :, None] for j in range(4))
+    q = pts[:, None, None]                                                     # (B, 1, 1, L, d)
+    u = geo.closest_parameter(q, a, cc, bb, w)
+    dist = (geo.evaluate(a, cc, bb, w, u) - q).norm(dim=-1).amin(2)            # (B, K, L)
     score = dist.max(-1).values
     # Neither arc a sliver: a biarc arc of almost no length is at the edge of the valid
     # states (its sweep flips with any step), and the evolution could not move from it.
