@@ -27,8 +27,7 @@ import torch
 from torch import Tensor
 
 from evolution.engine import (LocalJacobian, ShapeFamily, Window, batched, candidate_pairs,
-                              closest_on_candidates, first_minimum, padded_candidate_pairs,
-                              row_dot)
+                              closest_on_candidates, row_dot)
 
 from . import _geometry as geo
 
@@ -580,10 +579,9 @@ def _small_stack(calls):
 @batched(_small_key, _small_stack)
 def _small_feet(a: Tensor, c: Tensor, b: Tensor, w: Tensor, data: Tensor) -> Tensor:
     """Foot parameters ``(M,)`` of ``data (M, d)`` on the segments ``a, c, b (S, d)``,
-    ``w (S,)`` of a small curve: every (point, segment) pair whose box is within the
-    point's distance to its nearest probe is solved (the pruned search's result, which
-    it reaches by testing every pair at these sizes).  In a batch of fits the curves of
-    all waiting fits are searched in one padded call (:func:`_feet_of`)."""
+    ``w (S,)`` of a small curve: every (point, segment) pair is solved, which gives the
+    pruned search's result.  In a batch of fits the curves of all waiting fits are
+    searched in one padded call (:func:`_feet_of`)."""
     return _feet_of([(a, c, b, w, data)])[0]
 
 
@@ -627,7 +625,10 @@ def _pair_distances(q: Tensor, a: Tensor, c: Tensor, b: Tensor, w: Tensor) -> tu
 
 def _feet_of(curves: list) -> list[Tensor]:
     """:func:`_small_feet` of each ``(a, c, b, w, data)`` of ``curves``, padded to one
-    size: each curve's foot points as it alone would get them."""
+    size: each curve's foot points as it alone would get them.  Every (point, segment)
+    pair is solved: at these sizes that costs less than bounding them, and it finds what
+    the pruned search finds (:func:`~evolution.engine.candidate_pairs` drops only pairs
+    farther than a point's nearest, and both take the first segment among ties)."""
     count = len(curves)
     segments = [x[0].shape[0] for x in curves]
     points = [x[4].shape[0] for x in curves]
@@ -638,10 +639,12 @@ def _feet_of(curves: list) -> list[Tensor]:
 
     a, c, b, w, data = (torch.stack([padded(x[j], m_max if j == 4 else s_max) for x in curves])
                         for j in range(5))
-    probes, probe_ok, owner, lo, hi, seg_ok, point_ok = _search_boxes(a, c, b, w, data, segments, points)
-    curve, point, seg = padded_candidate_pairs(data, point_ok, probes, probe_ok, owner, lo, hi, seg_ok)
-    u, d2 = _pair_distances(data[curve, point], *(x[curve, seg] for x in (a, c, b, w)))
-    t = seg.to(a.dtype) + u
-    pick = first_minimum(curve * m_max + point, d2, count * m_max, seg)
-    feet = t[pick].reshape(count, m_max)
+    seg_ok = torch.arange(s_max, device=a.device) < torch.tensor(segments, device=a.device)[:, None]
+    q = data[:, :, None]                                                      # (C, M, 1, d)
+    a, c, b, w = a[:, None], c[:, None], b[:, None], w[:, None]               # (C, 1, S, ...)
+    u = geo.closest_parameter(q, a, c, b, w)                                  # (C, M, S)
+    gap = geo.evaluate(a, c, b, w, u) - q
+    d2 = torch.where(seg_ok[:, None], row_dot(gap, gap), torch.inf)
+    best = d2.argmin(2, keepdim=True)
+    feet = (best.to(u.dtype) + u.gather(2, best))[..., 0]
     return [feet[k, :points[k]] for k in range(count)]

@@ -32,8 +32,7 @@ from ._evolve import (EXPLICIT, STRAY, EvolutionResult, FitResult, StepRecord, S
 from ._field import FieldEvaluation, GaussNewtonField, Regularizer
 from ._losses import LOSSES, check_loss, loss_values, loss_weights
 from ._normal import least_squares, solve_normal_equations
-from ._spatial import (candidate_pairs, closest_on_candidates, first_minimum, padded_candidate_pairs,
-                       row_dot)
+from ._spatial import candidate_pairs, closest_on_candidates, first_minimum, row_dot
 from .curve import ArcLength, Curve
 from .family import LocalJacobian, SegmentStats, ShapeFamily, Window
 
@@ -45,7 +44,7 @@ __all__ = [
     "loss_weights", "solve_normal_equations", "evolve", "Stopping", "EvolutionResult",
     "StepRecord", "FitResult", "fit_result", "solver_names", "EXPLICIT",
     # the spatial search and shared kernels
-    "candidate_pairs", "closest_on_candidates", "first_minimum", "padded_candidate_pairs", "row_dot",
+    "candidate_pairs", "closest_on_candidates", "first_minimum", "row_dot",
     "least_squares",
     # diagnostics and input checks
     "stray_distance", "stray_limit", "sampled_stray", "polyline_distance", "STRAY", "as_points",

@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["candidate_pairs", "closest_on_candidates", "first_minimum", "padded_candidate_pairs", "row_dot"]
+__all__ = ["candidate_pairs", "closest_on_candidates", "first_minimum", "row_dot"]
 
 #: A box or query meeting more cells than this per axis goes to the exhaustive path.
 _MAX_CELLS_PER_AXIS = 4
@@ -239,36 +239,6 @@ def candidate_pairs(points: Tensor, probes: Tensor, probe_owner: Tensor, lo: Ten
         parts_p += point
         parts_s += seg
     return torch.cat(parts_p), torch.cat(parts_s)
-
-
-def padded_candidate_pairs(points: Tensor, point_ok: Tensor, probes: Tensor, probe_ok: Tensor,
-                           probe_owner: Tensor, lo: Tensor, hi: Tensor,
-                           box_ok: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """:func:`candidate_pairs` of ``C`` small curves at once, each testing every pair
-    (what :func:`candidate_pairs` does below a few hundred thousand pairs), padded to
-    one size: the same pairs, and for each curve the same as it alone would give.
-
-    Args:
-        points: ``(C, M, d)`` query points, those where ``point_ok (C, M)``.
-        probes: ``(C, K, d)`` points on the curves, those where ``probe_ok (C, K)``;
-            ``probe_owner (C, K)`` the segment each lies on.
-        lo, hi: ``(C, S, d)`` boxes holding the segments, those where ``box_ok (C, S)``.
-
-    Returns:
-        ``(curve (N,), point (N,), segment (N,))``: first each valid point with the
-        segment of its nearest probe, then every pair whose box distance is within that
-        probe's distance (in curve, point, segment order)."""
-    slack = 1 + max(_UPPER_SLACK, 1e3 * torch.finfo(points.dtype).eps)
-    d2 = torch.where(probe_ok[:, None, :], _distance2_table(points, probes), torch.inf)
-    nearest2, nearest = d2.min(-1)                                          # (C, M)
-    upper = nearest2.sqrt() * slack
-    near = (_box_distance2_table(points, lo, hi) <= (upper ** 2)[..., None]) \
-        & box_ok[:, None, :] & point_ok[..., None]
-    curve, point, seg = torch.nonzero(near, as_tuple=True)
-    first_curve, first_point = torch.nonzero(point_ok, as_tuple=True)
-    first_seg = probe_owner.gather(1, nearest)[first_curve, first_point]
-    return (torch.cat([first_curve, curve]), torch.cat([first_point, point]),
-            torch.cat([first_seg, seg]))
 
 
 def _grid_level(points, upper, lo, hi, boxes, grid: _Grid):
