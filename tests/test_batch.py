@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import numpy as np
 import pytest
 import torch
 
@@ -185,6 +186,26 @@ def test_a_mixed_batch_equals_the_fits_one_by_one(family):
         size = float(torch.as_tensor(points).nan_to_num().abs().max())
         _assert_same_fit(one, result, size)
     assert isinstance(batch[4 if family is arcsplines else 3], ValueError)
+
+
+def test_circle_fits_of_a_run_are_the_same_alone_and_among_others():
+    # A merged call stacks the runs of many fits: each run's fit must be bit for bit
+    # what it gets alone, one run or several, whatever the others are.
+    from evolution.fitting._circles import _fit_circles, _windows
+    points = torch.as_tensor(slicer_arc_chain(40, seed=4)).numpy()
+    noisy = points + 0.002 * np.random.default_rng(0).normal(size=points.shape)
+    starts = np.array([0, 3, 9, 17, 20, 30], dtype=np.int64)
+    stops = starts + np.array([6, 9, 12, 5, 3, 8], dtype=np.int64)
+    for data in (points, noisy):
+        together = _fit_circles(*_windows(data, starts, stops), line_tol=TOL)
+        pad = _windows(data, starts, stops)[0].shape[1]
+        for i in range(starts.shape[0]):
+            window, mask = _windows(data, starts[i:i + 1], stops[i:i + 1])
+            window = np.concatenate([window, np.repeat(window[:, -1:], pad - window.shape[1], 1)], 1)
+            mask = np.concatenate([mask, np.zeros((1, pad - mask.shape[1]), dtype=bool)], 1)
+            alone = _fit_circles(window, mask, line_tol=TOL)
+            for x, y in zip(alone, together):
+                assert np.array_equal(x[0], y[i])
 
 
 def test_small_curves_foot_points_are_the_pruned_searchs_alone_and_merged(monkeypatch):

@@ -145,6 +145,12 @@ def _fit_circles(points: np.ndarray, mask: np.ndarray, iterations: int = 4, line
     direction (B, d))`` as numpy arrays, deviations zero outside the mask.
     """
     count_b, width, d = points.shape
+    if count_b == 1:
+        # numpy sums a single column pairwise, several in order: a run fitted alone must
+        # be summed as in a batch.
+        out = _fit_circles(np.concatenate([points, points]), np.concatenate([mask, mask]), iterations,
+                           line_tol)
+        return tuple(x[:1] for x in out)
     rows = np.arange(count_b)
     inside = np.ascontiguousarray(mask.T)
     w = inside.astype(np.float64)                                             # (L, B)
