@@ -92,7 +92,9 @@ def _joint_roots(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Tens
     """:func:`_biarc_roots` of ``B`` biarcs given by their ends' controls ``b, c, a_next,
     c_next (B, d)`` and current ``ell (B,)``, each with its target circle or line
     (``(B, d)`` and ``(B,)``) and the size of its curve ``(B,)``: ``(B,)`` roots, NaN
-    where there is none.  Row-wise (the root search stops row by row)."""
+    where there is none.  In the plane in closed form (:func:`_planar_joint_length`), in
+    space by a search over a grid of ℓ and a bracketed root.  Row-wise (the search stops
+    row by row)."""
     ends = (b, c, a_next, c_next)
     grid = ell[:, None] * _GRID.to(ell)                                          # (B, G)
     circ = (centre, radius, normal, line_point, line_dir, is_line)
@@ -107,6 +109,19 @@ def _joint_roots(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Tens
         ok = (lhat > 0) & (w1 > MIN_WEIGHT) & (w2 > MIN_WEIGHT) & torch.isfinite(lhat)
         return _signed_offset(joint, *(expand(x, shape) for x in circ), in_plane=in_plane), ok
 
+    if b.shape[-1] == 2:
+        # In the plane the root is the target's second point on the joint circle.  A
+        # joint already on the target (to the residual test's accuracy) is its own
+        # root, as the search's nearest one would be; the root must lie in the search's
+        # reach.
+        candidate = _planar_joint_length(b, c, a_next, c_next, centre, radius, line_point, line_dir, is_line)
+        residual, valid = g(torch.stack([ell, candidate], 1))
+        here = residual[:, 0].abs() <= 1e-10 * size
+        ratio = candidate / ell
+        reach = (ratio >= float(_GRID[0])) & (ratio <= float(_GRID[-1]))
+        residual, valid = torch.where(here, residual[:, 0], residual[:, 1]), torch.where(here, valid[:, 0], valid[:, 1])
+        good = (here | reach) & valid & (residual.abs() <= 1e-10 * size)
+        return torch.where(good, torch.where(here, ell, candidate), torch.full_like(ell, float("nan")))
     # The search follows the in-plane offset, which is continuous, and has the signs of
     # the signed distance; in space that jumps where the joint passes the circle out of
     # its plane, and the residual test at the end rejects such a crossing.
@@ -125,6 +140,50 @@ def _joint_roots(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, ell: Tens
     residual, valid = g(root)
     good = found & valid & (residual.abs() <= 1e-10 * size)
     return torch.where(good, root, torch.full_like(root, float("nan")))
+
+
+def _planar_joint_length(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor, centre: Tensor,
+                         radius: Tensor, line_point: Tensor, line_dir: Tensor, is_line: Tensor) -> Tensor:
+    """ℓ ``(B,)`` of the planar biarc whose joint is the second point where its target
+    circle or line (through ``b`` or ``a_next``) meets the joint circle; NaN or any
+    value where there is none (the caller tests the residual).
+
+    The two arcs of a biarc turn by θ together, twice the angle between its two
+    chords, so the joint sees the chord ``b → a_next`` under the fixed angle θ/2: it
+    lies on the circle through ``b`` and ``a_next`` whose tangent at ``b`` is the chord
+    turned back by θ/2 (a line where θ = 0).  Two circles through one point meet again
+    at its mirror image in the line of their centres; a line through it meets a circle
+    again at its mirror image in the foot of the centre.  The first arc from ``b`` along
+    ``T`` through the joint ``p`` has ``ℓ = |p − b|² / 2T·(p − b)``."""
+    t = geo._unit(b - c)
+    t_next = geo._unit(c_next - a_next)
+    theta = torch.atan2(t[:, 0] * t_next[:, 1] - t[:, 1] * t_next[:, 0], geo._dot(t, t_next))
+    chord = a_next - b
+    along = geo._unit(chord)
+    half = -0.5 * theta
+    tangent = torch.cos(half)[:, None] * along + torch.sin(half)[:, None] * geo.perp2(along)
+    normal = geo.perp2(tangent)
+    across = geo._dot(normal, chord)
+    straight = across.abs() <= 1e-12 * chord.norm(dim=1)                    # the joints' line
+    centre_j = b + (geo._dot(chord, chord) / torch.where(straight, 1.0, 2 * across))[:, None] * normal
+    # The end the target passes through.
+    off_b, off_next = (_signed_offset(p, centre, radius, torch.zeros_like(p), line_point, line_dir,
+                                      is_line).abs() for p in (b, a_next))
+    start = torch.where((off_next < off_b)[:, None], a_next, b)
+
+    def mirrored(point, foot_of, direction):
+        # ``point`` mirrored in the line through ``foot_of`` along the unit ``direction``.
+        rel = point - foot_of
+        return foot_of + 2 * geo._dot(rel, direction)[:, None] * direction - rel
+
+    line_dir = geo._unit(line_dir)
+    on_line_circle = start + 2 * geo._dot(centre_j - start, line_dir)[:, None] * line_dir
+    on_circle_circle = mirrored(start, centre_j, geo._unit(centre - centre_j))
+    on_circle_line = start + 2 * geo._dot(centre - start, along)[:, None] * along
+    joint = torch.where(is_line[:, None], torch.where(straight[:, None], start, on_line_circle),
+                        torch.where(straight[:, None], on_circle_line, on_circle_circle))
+    gap = joint - b
+    return geo._dot(gap, gap) / (2 * geo._dot(t, gap))
 
 
 def _bracketed_root(f, lo: Tensor, hi: Tensor, f_lo: Tensor, f_hi: Tensor, wanted: Tensor,

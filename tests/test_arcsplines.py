@@ -184,6 +184,48 @@ def test_merge_constraints_written_out_jacobian_matches_autograd(lines):
         torch.testing.assert_close(jacobian, reference, rtol=1e-10, atol=1e-12 * float(reference.abs().max()))
 
 
+def test_planar_biarc_roots_in_closed_form_are_the_search_in_space():
+    # In the plane the ℓ that puts a biarc's joint on a target circle or line is found in
+    # closed form; the same biarcs and targets lifted into space go through the root
+    # search.  Both must agree wherever the search finds a root, and every closed-form
+    # root must put the joint on its target.
+    from arcsplines import _merge
+    from experiments.toolpath_shapes import TOL, slicer_arc_chain
+    g = torch.Generator().manual_seed(2)
+    lift = lambda x: torch.cat([x, x.new_zeros(*x.shape[:-1], 1)], -1)
+    agreed = 0
+    for seed in range(24):
+        result = fit(slicer_arc_chain(40, seed=seed), tol=TOL, warn=False)
+        family = result.curve.family
+        if family.num_biarcs == 0:
+            continue
+        s = torch.cat([x.detach().flatten() for x in result.curve.parameters()])
+        s = s + 3e-3 * torch.randn(s.shape, generator=g, dtype=F64) * family.parameter_scale(s)
+        m, h, k, w, ell = family.split(s)
+        a, c, b, _ = geo.primary_controls(m, h, k, w, family.frames)
+        nb = family.num_biarcs
+        nxt = torch.arange(1, nb + 1) % family.primaries
+        rows = torch.arange(nb).repeat(4)
+        targets = tuple(torch.cat(x) for x in zip(_merge._continuing_targets(family, s),
+                                                   _merge._straight_targets(family, s)))
+        ends = (b[:nb][rows], c[:nb][rows], a[nxt][rows], c[nxt][rows])
+        size = ell.new_full((rows.shape[0],), 10.0)
+        planar = _merge._joint_roots(*ends, ell[rows], *targets, size)
+        centre, radius, _, point, direction, line = targets
+        normal = torch.where(line[:, None], 0.0, torch.tensor([0.0, 0.0, 1.0], dtype=F64))
+        spatial = _merge._joint_roots(*(lift(x) for x in ends), ell[rows], lift(centre), radius, normal,
+                                      lift(point), lift(direction), line, size)
+        found = torch.isfinite(spatial)
+        assert bool(torch.isfinite(planar[found]).all())
+        torch.testing.assert_close(planar[found], spatial[found], rtol=1e-6, atol=0)
+        agreed += int(found.sum())
+        roots = torch.isfinite(planar)
+        joint = geo.biarc_controls(*(x[roots] for x in ends), planar[roots])[1]
+        offset = _merge._signed_offset(joint, *(x[roots] for x in targets))
+        assert bool((offset.abs() <= 1e-9).all())
+    assert agreed >= 20
+
+
 def test_rotation_chart_is_regular_for_planar_arcs():
     """In the xy-plane every arc has β = 0, where zxz angles are singular; the chart's
     derivative with respect to w has full rank there."""
