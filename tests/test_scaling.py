@@ -87,6 +87,17 @@ def test_ph_foot_points_pruned_equal_exhaustive_with_many_spans():
 
 
 @pytest.mark.parametrize("closed", [False, True])
+def test_polyline_distance_of_few_pairs_equals_the_pruned_search(closed, monkeypatch):
+    from evolution.engine import _diagnostics
+    g = torch.Generator().manual_seed(5)
+    vertices = torch.cumsum(torch.randn(40, 2, generator=g, dtype=F64), 0)
+    queries = vertices[torch.randint(0, 40, (200,), generator=g)] + 0.5 * torch.randn(200, 2, generator=g, dtype=F64)
+    few = evolution.polyline_distance(queries, vertices, closed)
+    monkeypatch.setattr(_diagnostics, "_ALL_PAIRS", 0)
+    torch.testing.assert_close(few, evolution.polyline_distance(queries, vertices, closed), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("closed", [False, True])
 def test_polyline_distance_equals_testing_every_edge(closed):
     g = torch.Generator().manual_seed(4)
     th = torch.linspace(0, 6, 4000, dtype=F64)

@@ -10,6 +10,10 @@ from ._spatial import candidate_pairs
 __all__ = ["polyline_distance", "sampled_stray", "stray_distance"]
 
 
+#: Up to this many (query × edge) pairs, :func:`polyline_distance` measures them all.
+_ALL_PAIRS = 1 << 14
+
+
 def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False,
                       near: Tensor | None = None) -> Tensor:
     """Distances ``(K,)`` of ``queries: (K, d)`` to the polyline through ``vertices: (M, d)``
@@ -23,6 +27,13 @@ def polyline_distance(queries: Tensor, vertices: Tensor, closed: bool = False,
     if a.shape[0] == 0:
         return (queries - vertices[0]).norm(dim=1)
     edges = a.shape[0]
+    if queries.shape[0] * edges <= _ALL_PAIRS:
+        # Few pairs: measuring them all costs less than bounding them.
+        along = b - a
+        rel = queries[:, None] - a
+        length2 = (along * along).sum(1).clamp(min=torch.finfo(vertices.dtype).tiny)
+        w = ((rel * along).sum(-1) / length2).clamp(0, 1)
+        return (rel - w[..., None] * along).norm(dim=-1).amin(1)
     owner = torch.arange(vertices.shape[0], device=vertices.device).clamp(max=edges - 1)
     # Boxes padded by rounding units, so that no edge holding a minimum is pruned.
     pad = 1e3 * torch.finfo(vertices.dtype).eps * float(vertices.abs().max())
