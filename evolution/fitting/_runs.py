@@ -319,10 +319,13 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
         flat = seq.detach().cpu().numpy().astype(np.float64)
         spans = _greedy(flat, tol_run)
     spans = _settle_joints(flat, spans, tol_run)
-    pieces = _cut_long(flat, spans, max_sweep, tol_run)
+    frames = _stacked_frames(flat, spans, tol_run)
+    pieces = _cut_long(flat, spans, max_sweep, frames)
+    if pieces is not spans:
+        frames = _stacked_frames(flat, pieces, tol_run)
     # One tensor per field for all runs, and each run's row a view of it: thousands of
     # runs, where a tensor per run and field would cost more than their search.
-    stacked = [torch.as_tensor(x).to(seq) for x in _stacked_frames(flat, pieces, tol_run)]
+    stacked = [torch.as_tensor(x).to(seq) for x in frames]
     first = torch.tensor([a for a, _ in pieces], device=seq.device)
     last = torch.tensor([b for _, b in pieces], device=seq.device)
     firsts, lasts = (_projected(seq[at], *stacked[:4]) for at in (first, last))
@@ -432,10 +435,11 @@ def _settled(seq: np.ndarray, triples, tol: float) -> list[tuple[int, int]]:
     a, j, b = (np.array([t[i] for t in triples], dtype=np.int64) for i in range(3))
     out = [(int(x), int(y)) for x, y in zip(a, j)]
     for sel, points, mask in _by_length(seq, a, b):
-        deviations = []
-        for lo, hi in ((a[sel], j[sel]), (j[sel], b[sel])):
-            centre, radius, normal, _, direction = _circle_fits(*_windows(seq, lo, hi), line_tol=tol)
-            deviations.append(_model_deviations(points, centre, radius, normal, direction) * mask)
+        # Both sides in one call (a run's fit does not depend on its padding).
+        centre, radius, normal, _, direction = _circle_fits(
+            *_windows(seq, np.concatenate([a[sel], j[sel]]), np.concatenate([j[sel], b[sel]])), line_tol=tol)
+        deviations = [_model_deviations(points, *(x[part] for x in (centre, radius, normal, direction))) * mask
+                      for part in (slice(0, sel.size), slice(sel.size, None))]
         before = np.maximum.accumulate(deviations[0], axis=1)
         after = np.maximum.accumulate(deviations[1][:, ::-1], axis=1)[:, ::-1]
         worst = np.where(mask, np.maximum(before, after), np.inf)
@@ -449,24 +453,23 @@ def _settled(seq: np.ndarray, triples, tol: float) -> list[tuple[int, int]]:
     return out
 
 
-def _cut_long(seq: np.ndarray, spans, max_sweep: float, tol: float) -> list[tuple[int, int]]:
+def _cut_long(seq: np.ndarray, spans, max_sweep: float, frames) -> list[tuple[int, int]]:
     """Runs ``seq[a..b]`` for ``(a, b)`` in ``spans``, each cut at data points into runs
-    of equal sweep, at most ``max_sweep``."""
-    starts = np.array([a for a, _ in spans], dtype=np.int64)
-    stops = np.array([b for _, b in spans], dtype=np.int64)
+    of equal sweep, at most ``max_sweep``; ``frames``: the spans' fits
+    (:func:`_stacked_frames`).  ``spans`` itself where none is cut."""
+    centre, radius, normal, _, _, sweep, _ = frames
+    long_ = np.flatnonzero(np.isfinite(radius) & (sweep / max_sweep - 1e-9 > 1))
+    if not long_.size:
+        return spans
     cut = {}
-    for sel, points, mask in _by_length(seq, starts, stops):
-        centre, radius, normal, _, _ = _circle_fits(points, mask, line_tol=tol)
-        arc = np.isfinite(radius)
+    for r in long_.tolist():
+        a, b = spans[r]
+        parts = math.ceil(sweep[r] / max_sweep - 1e-9)
         with np.errstate(invalid="ignore"):
-            turned = np.abs(np.cumsum(_turning(points - centre[:, None], normal) * mask[:, 1:], 1))
-        sweep = np.where(arc, turned[np.arange(sel.size), mask.sum(1) - 2], 0.0)
-        for i in np.flatnonzero(arc & (sweep / max_sweep - 1e-9 > 1)):
-            a, b = spans[sel[i]]
-            parts = math.ceil(sweep[i] / max_sweep - 1e-9)
-            along = np.concatenate([[0.0], turned[i, :b - a]])
-            targets = np.arange(1, parts) * (sweep[i] / parts)
-            inner = np.abs(along[None, :] - targets[:, None]).argmin(1).tolist()
-            cuts = sorted(set([0, *inner, b - a]))
-            cut[int(sel[i])] = [(a + cuts[k], a + cuts[k + 1]) for k in range(len(cuts) - 1)]
+            turning = _turning(seq[None, a:b + 1] - centre[r], normal[r:r + 1])[0]
+        along = np.abs(np.concatenate([[0.0], np.cumsum(turning)]))
+        targets = np.arange(1, parts) * (along[-1] / parts)
+        inner = np.abs(along[None, :] - targets[:, None]).argmin(1).tolist()
+        cuts = sorted(set([0, *inner, b - a]))
+        cut[r] = [(a + cuts[k], a + cuts[k + 1]) for k in range(len(cuts) - 1)]
     return [piece for r, span in enumerate(spans) for piece in cut.get(r, [span])]
