@@ -278,7 +278,16 @@ def continuing_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple
     plane is not the primary's).  Of several, the one nearest the current ℓ."""
     if family.num_biarcs == 0:
         return s.new_zeros(0), s.new_zeros(0)
+    cached = getattr(family, "_continuing", None)
+    if cached is not None and cached[1] == float(size) and torch.equal(cached[0], s):
+        return cached[2]
     return _pairs_of_roots(family, s, size, _continuing_targets(family, s))[0]
+
+
+def _remember_continuing(family: ArcSplineFamily, s: Tensor, size: float, roots) -> None:
+    """Keep :func:`continuing_lengths` of ``s`` with the family: :func:`polish_merges`
+    mostly starts from the state that :func:`merge_biarcs` searched."""
+    family._continuing = (s.clone(), float(size), roots)
 
 
 def straight_lengths(family: ArcSplineFamily, s: Tensor, size: float) -> tuple[Tensor, Tensor]:
@@ -391,6 +400,7 @@ def merge_biarcs(family: ArcSplineFamily, s: Tensor, data: Tensor, tol: float,
     roots = _pairs_of_roots(family, s, size, _continuing_targets(family, s),
                             *([_straight_targets(family, s)] if planar else []))
     first, second = roots[0]
+    _remember_continuing(family, s, size, roots[0])
     straight_first, straight_second = roots[1] if planar else straight_lengths(family, s, size)
     bent = segment_sagittas(family, s)
     bent_first, bent_second = bent[1::3][:nb], bent[2::3][:nb]
