@@ -387,13 +387,14 @@ class ArcSplineFamily(ShapeFamily):
             return False
         m, h, k, w, ell = self.split(s)
         ctl = self.controls(s)
-        finite = all(bool(torch.isfinite(x).all()) for x in (ctl.a, ctl.b, ctl.c, ctl.w))
-        if not (finite and bool((h.abs() > 0).all()) and bool((ctl.w > MIN_WEIGHT).all())):
-            return False
         # No arc shrinks to a point: on data noisier than the tolerance the evolution
-        # otherwise collapses biarc arcs to radii of 1e-9 of the curve's size.
-        size = float(2 * (m - m.mean(0)).norm(dim=1).max() + 2 * (h * h).max())
-        return bool(((ctl.b - ctl.a).norm(dim=1) > MIN_CHORD * size).all())
+        # otherwise collapses biarc arcs to radii of 1e-9 of the curve's size.  (Every
+        # condition in one test: a state is valid far more often than not.)
+        size = 2 * (m - m.mean(0)).norm(dim=1).max() + 2 * (h * h).max()
+        ok = (torch.isfinite(ctl.a).all() & torch.isfinite(ctl.b).all() & torch.isfinite(ctl.c).all()
+              & torch.isfinite(ctl.w).all() & (h != 0).all() & (ctl.w > MIN_WEIGHT).all()
+              & ((ctl.b - ctl.a).norm(dim=1) > MIN_CHORD * size).all())
+        return bool(ok)
 
     def select_refinement(self, stats, violating) -> list[int]:
         """Section 3.4: three arcs, those breaking the criterion with the largest error

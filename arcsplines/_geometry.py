@@ -315,6 +315,8 @@ def biarc_length_through(b: Tensor, c: Tensor, a_next: Tensor, c_next: Tensor,
     ell = _dot(gap, gap) / (2 * along).clamp(min=_TINY)
     lhat = biarc_controls(b, c, a_next, c_next, ell)[3]
     good = (along > 0) & torch.isfinite(ell) & (ell > 0) & torch.isfinite(lhat) & (lhat > 0)
+    if bool(good.all()):
+        return ell
     return torch.where(good, ell, initial_biarc_length(b, c, a_next, c_next))
 
 
