@@ -609,3 +609,33 @@ def test_continuing_lengths_put_the_joint_on_the_neighbours_circle_in_space(plan
             distance = torch.hypot((rel - off * normal).norm() - radius, off)
             assert float(distance) <= 1e-9 * size
     assert (found > 0) == planar
+
+
+def _slicer_chain(radii, sweeps_deg, senses, heading=0.3):
+    """A G1 chain of arcs, slicer-sampled (equal chords of sagitta tol / 2), and the
+    indices of its joints."""
+    pieces, start = [], np.zeros(2)
+    for radius, sweep, sense in zip(radii, sweeps_deg, senses):
+        normal = np.array([-math.sin(heading), math.cos(heading)])
+        piece = shapes.arc(tuple(start), tuple(start + sense * radius * normal), sense * math.radians(sweep))
+        pieces.append(piece)
+        start, heading = shapes.piece_end(piece), heading + sense * math.radians(sweep)
+    joints = np.cumsum([shapes.slicer_polyline_of([p], TOL / 2).shape[0] - 1 for p in pieces])
+    return shapes.slicer_polyline_of(pieces, TOL / 2), joints
+
+
+@pytest.mark.parametrize("radii, sweeps, senses", [
+    ((3.4, 1.5, 0.73, 3.7), (93, 71, 89, 129), (-1, 1, 1, -1)),
+    ((1.9, 0.95, 4.6, 6.5), (67, 94, 84, 133), (1, -1, 1, 1)),
+    # Two joints a chord too far, on either side of a run of four points: neither moves
+    # alone, the run moves back whole.
+    ((0.5, 8.3, 0.6, 0.7, 13.2), (115, 74, 53, 79, 74), (-1, -1, 1, -1, -1)),
+])
+def test_runs_of_slicer_arcs_of_different_radii_are_the_arcs(radii, sweeps, senses):
+    # The greedy runs take a chord or two of the next arc (its points lie within tol of
+    # the longer run's circle), and measured against the runs' own circles the joints
+    # stayed there; refitted, each joint moves to where both arcs are exact.
+    data, joints = _slicer_chain(radii, sweeps, senses)
+    runs = evolution.segment_runs(data, TOL, corner_angle=None)
+    assert runs.stop.tolist() == joints.tolist()
+    assert float(runs.max_deviation.max()) < 1e-9

@@ -319,6 +319,8 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
         flat = seq.detach().cpu().numpy().astype(np.float64)
         spans = _greedy(flat, tol_run)
     spans = _settle_joints(flat, spans, tol_run)
+    spans = _settle_joints(flat, spans, tol_run, settled=_refitted)
+    spans = _shifted(flat, spans, tol_run)
     frames = _stacked_frames(flat, spans, tol_run)
     pieces = _cut_long(flat, spans, max_sweep, frames)
     if pieces is not spans:
@@ -398,7 +400,7 @@ def _noise_limited(sizes: list[int]) -> bool:
 
 
 def _settle_joints(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
-                   rounds: int = 2) -> list[tuple[int, int]]:
+                   rounds: int = 2, settled=None) -> list[tuple[int, int]]:
     """Move each joint between two runs to the data point where the larger of the two
     runs' deviations (each to its own fitted arc) is smallest, and refit.
 
@@ -408,19 +410,20 @@ def _settle_joints(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
     those arcs and lines exactly.  The joints are settled in order, each after the one
     before has moved; every joint is first settled at once as if none moved, which is
     what each gets where the joint before it stays."""
+    settled = _settled if settled is None else settled
     spans = list(spans)
     for _ in range(rounds):
         moved = False
         pairs = [r for r in range(len(spans) - 1) if spans[r + 1][1] - spans[r][0] >= 4]
-        guessed = dict(zip(pairs, _settled(seq, [(spans[r][0], spans[r][1], spans[r + 1][1])
-                                                  for r in pairs], tol)))
+        guessed = dict(zip(pairs, settled(seq, [(spans[r][0], spans[r][1], spans[r + 1][1])
+                                                 for r in pairs], tol)))
         for r in range(len(spans) - 1):
             (a, j), (_, b) = spans[r], spans[r + 1]
             if b - a < 4:
                 continue
             k = guessed.get(r)
             if k is None or k[0] != a:
-                k = _settled(seq, [(a, j, b)], tol)[0]
+                k = settled(seq, [(a, j, b)], tol)[0]
             if k[1] != j:
                 spans[r], spans[r + 1] = (a, k[1]), (k[1], b)
                 moved = True
@@ -450,6 +453,114 @@ def _settled(seq: np.ndarray, triples, tol: float) -> list[tuple[int, int]]:
         better = (k != joint) & (worst[rows, k] < worst[rows, joint])
         for i in np.flatnonzero(better):
             out[sel[i]] = (int(a[sel[i]]), int(a[sel[i]] + k[i]))
+    return out
+
+
+#: How many data points :func:`_refitted` moves a joint back at most; the share of the larger
+#: deviation that must go for it to move, and at least this many tolerances (not a
+#: rounding-level gain).
+SETTLE_REACH = 3
+SETTLE_RATIO = 0.5
+SETTLE_GAIN = 0.01
+#: ... and only joints beside a run of at most this many points move: three points of a
+#: longer run are a small part of it (the 10,000 helix points' runs hold about 600).
+SETTLE_SHORT = 16
+
+
+def _refitted(seq: np.ndarray, triples, tol: float, reach: int = SETTLE_REACH) -> list[tuple[int, int]]:
+    """:func:`_settled` by refitting: for each two runs ``a..j`` and ``j..b``, ``(a, k)``
+    for the joint ``k`` at most ``reach`` data points before ``j`` (each run keeping four
+    points) where the larger of the two runs' largest deviations from their own circles,
+    fitted again, is smallest, where that at least halves it (:data:`SETTLE_RATIO`;
+    ``j`` itself elsewhere).  Only back: a greedy run is the longest from its start, so
+    it is the first run that reaches too far.  (Both ways cost three times as much, 2.3 s
+    against 0.8 s on the 16,666 joints of 100,000 helix points, and gave the same pieces
+    on 300 slicer paths.)
+
+    :func:`_settled` measures the points against the circles of the runs as they are,
+    and a run that has taken in a few points of its successor's arc bends its circle
+    towards them: where slicer-sampled arcs of different radii meet, the joints stayed
+    a chord or two inside the next arc, and the spline started there could not reach
+    the data (a run of four points 29 tol off its arc on a 1,000-point chain).  Moved
+    to the joint of the two arcs, both runs fit exactly.  On smooth data a few points
+    more or less change a run's deviation by a little: on the bench's sine twelve such
+    moves, each cutting the larger deviation by 2–29 %, raised the fit's pieces from 13
+    to 16.  The ratio keeps the moves that find where the shape changes."""
+    a, j, b = (np.array([t[i] for t in triples], dtype=np.int64) for i in range(3))
+    out = [(int(x), int(y)) for x, y in zip(a, j)]
+    if not a.size:
+        return out
+    offsets = np.arange(-reach, 1)
+    joints = j[:, None] + offsets
+    # Three points fit a circle exactly whatever they are: a moved joint leaves each run
+    # four.
+    short = np.minimum(j - a, b - j) <= SETTLE_SHORT
+    valid = (((joints - a[:, None] >= 3) & (b[:, None] - joints >= 3)) & short[:, None]) | (offsets == 0)
+    valid &= (valid.sum(1) > 1)[:, None]   # where j is all there is, nothing to fit
+    rows, columns = np.nonzero(valid)
+    if not rows.size:
+        return out
+    at = joints[rows, columns]
+    starts, stops = np.concatenate([a[rows], at]), np.concatenate([at, b[rows]])
+    largest = np.empty(starts.size)
+    for sel, points, mask in _by_length(seq, starts, stops):
+        largest[sel] = _circle_fits(points, mask, line_tol=tol)[3].max(1)
+    worst = np.full(joints.shape, np.inf)
+    worst[rows, columns] = np.maximum(largest[:rows.size], largest[rows.size:])
+    best = worst.argmin(1)
+    index = np.arange(a.size)
+    current = worst[:, reach]
+    for i in np.flatnonzero((worst[index, best] <= SETTLE_RATIO * current)
+                            & (worst[index, best] < current - SETTLE_GAIN * tol)):
+        out[i] = (int(a[i]), int(joints[i, best[i]]))
+    return out
+
+
+def _shifted(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
+             reach: int = SETTLE_REACH) -> list[tuple[int, int]]:
+    """Runs moved back whole: each run ``j..k`` between ``a..j`` and ``k..b`` shifted
+    to ``j − δ..k − δ`` (δ ≤ ``reach``, every run keeping three points) where that at
+    least halves the largest deviation of the three runs from their own circles
+    (:data:`SETTLE_RATIO`, :data:`SETTLE_GAIN`).  A short run that took in the first
+    points of the next arc, after a run that took in its own first points, has both
+    joints a chord too far: neither moves alone (a run of three points is a line
+    within the tolerance or not), both together fit exactly.  The moves are chosen for
+    all runs at once and made in order, each where its three runs are still as they
+    were chosen."""
+    if len(spans) < 3:
+        return spans
+    a = np.array([spans[r - 1][0] for r in range(1, len(spans) - 1)], dtype=np.int64)
+    j = np.array([spans[r][0] for r in range(1, len(spans) - 1)], dtype=np.int64)
+    k = np.array([spans[r][1] for r in range(1, len(spans) - 1)], dtype=np.int64)
+    b = np.array([spans[r + 1][1] for r in range(1, len(spans) - 1)], dtype=np.int64)
+    shifts = np.arange(0, reach + 1)
+    valid = ((((j[:, None] - shifts) - a[:, None] >= 2) & (b[:, None] - (k[:, None] - shifts) >= 2)
+              & (k - j <= SETTLE_SHORT)[:, None]) | (shifts == 0))
+    valid &= (valid.sum(1) > 1)[:, None]
+    rows, columns = np.nonzero(valid)
+    if not rows.size:
+        return spans
+    d = shifts[columns]
+    starts = np.concatenate([a[rows], j[rows] - d, k[rows] - d])
+    stops = np.concatenate([j[rows] - d, k[rows] - d, b[rows]])
+    largest = np.empty(starts.size)
+    for sel, points, mask in _by_length(seq, starts, stops):
+        largest[sel] = _circle_fits(points, mask, line_tol=tol)[3].max(1)
+    n = rows.size
+    worst = np.full(valid.shape, np.inf)
+    worst[rows, columns] = np.maximum(np.maximum(largest[:n], largest[n:2 * n]), largest[2 * n:])
+    best = worst.argmin(1)
+    index = np.arange(a.size)
+    current = worst[:, 0]
+    good = (worst[index, best] <= SETTLE_RATIO * current) & (worst[index, best] < current - SETTLE_GAIN * tol)
+    out = list(spans)
+    for i in np.flatnonzero(good):
+        r, delta = i + 1, int(shifts[best[i]])
+        if out[r - 1:r + 2] != spans[r - 1:r + 2]:
+            continue
+        out[r - 1] = (out[r - 1][0], out[r][0] - delta)
+        out[r + 1] = (out[r][1] - delta, out[r + 1][1])
+        out[r] = (out[r][0] - delta, out[r][1] - delta)
     return out
 
 
