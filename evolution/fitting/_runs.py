@@ -319,9 +319,12 @@ def segment_runs(data: Tensor, tol: float, *, closed: bool = False,
         flat = seq.detach().cpu().numpy().astype(np.float64)
         spans = _greedy(flat, tol_run)
     spans = _settle_joints(flat, spans, tol_run)
-    spans = _settle_joints(flat, spans, tol_run, settled=_refitted)
-    spans = _shifted(flat, spans, tol_run)
     frames = _stacked_frames(flat, spans, tol_run)
+    if (frames[6] > SETTLE_GAIN * tol_run).any():
+        # (Where every run is within SETTLE_GAIN tol of its arc, no move gains that much.)
+        moved = _shifted(flat, _settle_joints(flat, spans, tol_run, settled=_refitted), tol_run)
+        if moved != spans:
+            spans, frames = moved, _stacked_frames(flat, moved, tol_run)
     pieces = _cut_long(flat, spans, max_sweep, frames)
     if pieces is not spans:
         frames = _stacked_frames(flat, pieces, tol_run)
