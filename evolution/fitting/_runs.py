@@ -154,6 +154,15 @@ def _window_fits(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray, tol: fl
     return out
 
 
+def _largest_deviations(seq: np.ndarray, starts: np.ndarray, stops: np.ndarray, tol: float) -> np.ndarray:
+    """The largest distance ``(B,)`` of each run ``seq[start..stop]`` from its own fitted
+    circle or line."""
+    out = np.empty(starts.shape[0])
+    for sel, points, mask in _by_length(seq, starts, stops):
+        out[sel] = _circle_fits(points, mask, line_tol=tol)[3].max(1)
+    return out
+
+
 def _run_end(start: int, last: int, known: dict):
     """The galloping search for the end of the run from ``start`` (stops 3, 6, 12, ...
     points on, then bisection) on the fits ``known`` so far (stop → bool).
@@ -412,7 +421,8 @@ def _settle_joints(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
     fall where the shape changes, so that data sampled from arcs and lines give back
     those arcs and lines exactly.  The joints are settled in order, each after the one
     before has moved; every joint is first settled at once as if none moved, which is
-    what each gets where the joint before it stays."""
+    what each gets where the joint before it stays.  ``settled(seq, triples, tol)``: the
+    rule that moves the joints, :func:`_settled` (the default) or :func:`_refitted`."""
     settled = _settled if settled is None else settled
     spans = list(spans)
     for _ in range(rounds):
@@ -495,8 +505,8 @@ def _refitted(seq: np.ndarray, triples, tol: float, reach: int = SETTLE_REACH) -
         return out
     offsets = np.arange(-reach, 1)
     joints = j[:, None] + offsets
-    # Three points fit a circle exactly whatever they are: a moved joint leaves each run
-    # four.
+    # Three points lie on a circle (or within tol of a line) whatever they are, which
+    # says nothing of the shape: a moved joint leaves each run four.
     short = np.minimum(j - a, b - j) <= SETTLE_SHORT
     valid = (((joints - a[:, None] >= 3) & (b[:, None] - joints >= 3)) & short[:, None]) | (offsets == 0)
     valid &= (valid.sum(1) > 1)[:, None]   # where j is all there is, nothing to fit
@@ -504,19 +514,19 @@ def _refitted(seq: np.ndarray, triples, tol: float, reach: int = SETTLE_REACH) -
     if not rows.size:
         return out
     at = joints[rows, columns]
-    starts, stops = np.concatenate([a[rows], at]), np.concatenate([at, b[rows]])
-    largest = np.empty(starts.size)
-    for sel, points, mask in _by_length(seq, starts, stops):
-        largest[sel] = _circle_fits(points, mask, line_tol=tol)[3].max(1)
+    largest = _largest_deviations(seq, np.concatenate([a[rows], at]), np.concatenate([at, b[rows]]), tol)
     worst = np.full(joints.shape, np.inf)
     worst[rows, columns] = np.maximum(largest[:rows.size], largest[rows.size:])
     best = worst.argmin(1)
-    index = np.arange(a.size)
-    current = worst[:, reach]
-    for i in np.flatnonzero((worst[index, best] <= SETTLE_RATIO * current)
-                            & (worst[index, best] < current - SETTLE_GAIN * tol)):
+    for i in np.flatnonzero(_halved(worst[np.arange(a.size), best], worst[:, reach], tol)):
         out[i] = (int(a[i]), int(joints[i, best[i]]))
     return out
+
+
+def _halved(new: np.ndarray, current: np.ndarray, tol: float) -> np.ndarray:
+    """Where a move from deviations ``current`` to ``new`` (each ``(T,)``) is taken: it
+    at least halves them (:data:`SETTLE_RATIO`) by :data:`SETTLE_GAIN` tol or more."""
+    return (new <= SETTLE_RATIO * current) & (new < current - SETTLE_GAIN * tol)
 
 
 def _shifted(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
@@ -544,20 +554,14 @@ def _shifted(seq: np.ndarray, spans: list[tuple[int, int]], tol: float,
     if not rows.size:
         return spans
     d = shifts[columns]
-    starts = np.concatenate([a[rows], j[rows] - d, k[rows] - d])
-    stops = np.concatenate([j[rows] - d, k[rows] - d, b[rows]])
-    largest = np.empty(starts.size)
-    for sel, points, mask in _by_length(seq, starts, stops):
-        largest[sel] = _circle_fits(points, mask, line_tol=tol)[3].max(1)
+    largest = _largest_deviations(seq, np.concatenate([a[rows], j[rows] - d, k[rows] - d]),
+                                  np.concatenate([j[rows] - d, k[rows] - d, b[rows]]), tol)
     n = rows.size
     worst = np.full(valid.shape, np.inf)
     worst[rows, columns] = np.maximum(np.maximum(largest[:n], largest[n:2 * n]), largest[2 * n:])
     best = worst.argmin(1)
-    index = np.arange(a.size)
-    current = worst[:, 0]
-    good = (worst[index, best] <= SETTLE_RATIO * current) & (worst[index, best] < current - SETTLE_GAIN * tol)
     out = list(spans)
-    for i in np.flatnonzero(good):
+    for i in np.flatnonzero(_halved(worst[np.arange(a.size), best], worst[:, 0], tol)):
         r, delta = i + 1, int(shifts[best[i]])
         if out[r - 1:r + 2] != spans[r - 1:r + 2]:
             continue
